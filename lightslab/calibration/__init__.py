@@ -1,0 +1,1 @@
+"""lightslab.calibration layer."""

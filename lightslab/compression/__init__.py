@@ -1,0 +1,1 @@
+"""lightslab.compression layer."""

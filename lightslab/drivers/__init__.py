@@ -1,0 +1,1 @@
+"""lightslab.drivers layer."""

@@ -1,0 +1,48 @@
+"""An in-memory light field: several slabs, drawn in turn (paper section 5)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._quad import GeometryError
+from ._slab import LightSlab
+
+
+@dataclass
+class LightField:
+    """Slabs plus their samples.
+
+    ``samples[k]`` has shape ``slabs[k].shape + (C,)`` (``(NV, NU, NT, NS, C)``), dtype
+    uint8, C = 3 (RGB). It may be any array-like (numpy, zarr); renderers convert it.
+    ``metadata`` holds provenance and importer-specific facts (JSON-serialisable).
+    """
+
+    slabs: list[LightSlab]
+    samples: list[Any]
+    metadata: dict[str, Any] = field(default_factory=dict)
+    background_rgb: tuple[int, int, int] = (0, 0, 0)
+
+    def __post_init__(self) -> None:
+        if len(self.slabs) != len(self.samples):
+            raise GeometryError(
+                f"{len(self.slabs)} slabs but {len(self.samples)} sample arrays"
+            )
+        for slab, arr in zip(self.slabs, self.samples, strict=True):
+            want = slab.shape
+            if tuple(arr.shape[:4]) != want or len(arr.shape) != 5:
+                raise GeometryError(
+                    f"{slab.name}: samples have shape {tuple(arr.shape)}, but the slab's "
+                    f"sample counts need {want + ('C',)}"
+                )
+
+    @property
+    def n_samples(self) -> int:
+        """Total number of (u, v, s, t) samples over all slabs."""
+        return int(sum(np.prod(s.shape) for s in self.slabs))
+
+    def sample_array(self, k: int) -> NDArray[np.uint8]:
+        return np.asarray(self.samples[k])

@@ -1,0 +1,1 @@
+"""lightslab.viewer layer."""
