@@ -31,7 +31,7 @@ test: lint layers typecheck ## lint, layer contracts, types, then the test suite
 	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -q
 
 demo: setup ## the main job on the built-in data; prints where the outputs are
-	$(BIN)/python -m lightslab.demo --out $(OUT)/demo
+	$(BIN)/lightslab demo --out $(OUT)/demo
 
 bench: setup ## benchmarks (tables last; JSON under out/bench)
 	@mkdir -p $(OUT)/bench

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import typer
 
-from . import _formats, _render
+from . import _demo, _formats, _render
 
 app = typer.Typer(
     name="lightslab",
@@ -15,7 +15,7 @@ app = typer.Typer(
     pretty_exceptions_show_locals=False,
 )
 
-for _module in (_formats, _render):
+for _module in (_formats, _render, _demo):
     _module.register(app)
 
 

@@ -1,7 +1,222 @@
-"""Placeholder: filled in by its owner."""
+"""``lightslab import``, ``export`` and ``info``: light field formats and stores."""
+
+from __future__ import annotations
+
+import json
+import math
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
+from rich.console import Console
+from rich.table import Table
+
+from lightslab.lightfield import LightSlab
+from lightslab.lightfield._store import MANIFEST_NAME, LightFieldStore, open_lightfield
+from lightslab.lightfield.formats import (
+    FormatError,
+    plan_import,
+    write_lightpack,
+    write_stanford,
+)
+
+from ._errors import user_errors
+
+
+class SourceFormat(StrEnum):
+    stanford = "stanford"
+    lightpack = "lightpack"
+
+
+class ImageFormat(StrEnum):
+    png = "png"
+    jpg = "jpg"
+    tif = "tif"
+
+
+def _mb(n_bytes: float) -> str:
+    return f"{n_bytes / 1e6:.1f}"
+
+
+def _slab_row(k: int, slab: LightSlab) -> list[str]:
+    nv, nu, nt, ns = slab.shape
+    planes = []
+    for label, quad in (("uv", slab.uv), ("st", slab.st)):
+        if quad.at_infinity:
+            planes.append(f"{label} at infinity")
+    return [
+        str(k),
+        slab.name,
+        f"{nu} x {nv}",
+        f"{ns} x {nt}",
+        str(nu * nv),
+        _mb(nv * nu * nt * ns * 3),
+        ", ".join(planes) or "finite",
+    ]
+
+
+def info_dict(path: Path, verify: bool = False) -> dict[str, Any]:
+    """What ``info --json`` prints, for a store, a ``.lid`` file or a Stanford folder.
+
+    Keys: ``slabs`` (each :meth:`LightSlab.to_dict`), ``n_slabs``, ``n_images``,
+    ``n_samples``, ``sample_bytes`` (uncompressed RGB), ``missing_images``,
+    ``background_rgb``, ``metadata``, ``path``, ``kind`` (``store``/``lightpack``/
+    ``stanford``); for a store also ``format_version``, ``disk_bytes`` and, with
+    ``verify``, ``verified``.
+    """
+    out: dict[str, Any] = {}
+    if path.is_dir() and (path / MANIFEST_NAME).is_file():
+        store = LightFieldStore.open(path, mode="r")
+        slabs, metadata, bg = store.slabs, store.metadata, store.background_rgb
+        missing = len(store.missing_images())
+        out.update(kind="store", format_version=store.format_version)
+        out["disk_bytes"] = store.disk_bytes()
+        if verify:
+            store.to_lightfield(verify=True, allow_missing=True)
+            out["verified"] = True
+    elif path.is_file() and path.suffix.lower() == ".lid":
+        plan = plan_import("lightpack", path)
+        slabs, metadata, bg, missing = plan.slabs, plan.metadata, plan.background_rgb, 0
+        out["kind"] = "lightpack"
+    elif path.is_dir():
+        plan = plan_import("stanford", path)
+        slabs, metadata, bg, missing = plan.slabs, plan.metadata, plan.background_rgb, 0
+        out["kind"] = "stanford"
+    elif not path.exists():
+        raise FormatError(f"{path}: no such light field (store, .lid file or Stanford folder)")
+    else:
+        raise FormatError(f"{path}: not a light field store, .lid file or Stanford folder")
+    n_samples = int(sum(math.prod(s.shape) for s in slabs))
+    return {
+        "slabs": [s.to_dict() for s in slabs],
+        "n_slabs": len(slabs),
+        "n_images": int(sum(s.shape[0] * s.shape[1] for s in slabs)),
+        "n_samples": n_samples,
+        "sample_bytes": 3 * n_samples,
+        "missing_images": missing,
+        "background_rgb": list(bg),
+        "metadata": metadata,
+        "path": str(path),
+        **out,
+    }
+
+
+def _print_summary(console: Console, title: str, info: dict[str, Any]) -> None:
+    slabs = [LightSlab.from_dict(d) for d in info["slabs"]]
+    table = Table(title=title)
+    for col in ("slab", "name", "uv (U x V)", "st (S x T)", "images", "MB", "planes"):
+        table.add_column(col, justify="right" if col in ("slab", "images", "MB") else "left")
+    for k, slab in enumerate(slabs):
+        table.add_row(*_slab_row(k, slab))
+    console.print(table)
+    console.print(
+        f"{info['n_images']} images, {info['n_samples']:,} samples, "
+        f"{_mb(info['sample_bytes'])} MB uncompressed"
+        + (f", {_mb(info['disk_bytes'])} MB on disk" if "disk_bytes" in info else "")
+    )
+    if info.get("missing_images"):
+        console.print(f"[yellow]{info['missing_images']} images not written yet[/]")
+    source = info["metadata"].get("source", {}) if isinstance(info["metadata"], dict) else {}
+    if source:
+        console.print(f"source: {source.get('format', '?')} {source.get('path', '')}")
+        if source.get("alpha_dropped_slabs"):
+            console.print(f"alpha channel dropped for slabs {source['alpha_dropped_slabs']}")
+    console.print(f"background: {tuple(info['background_rgb'])}")
+    if info.get("verified"):
+        console.print("[green]every image's checksum verified[/]")
 
 
 def register(app: typer.Typer) -> None:
-    return None
+    @app.command("import")
+    def import_cmd(
+        fmt: Annotated[
+            SourceFormat,
+            typer.Argument(metavar="FORMAT", help="Source format: stanford or lightpack."),
+        ],
+        src: Annotated[
+            Path,
+            typer.Argument(help="Stanford archive folder, or a lightpack .lid file."),
+        ],
+        out: Annotated[Path, typer.Option("--out", "-o", help="Light field store to create.")],
+        overwrite: Annotated[
+            bool, typer.Option("--overwrite", help="Replace an existing store at --out.")
+        ] = False,
+        progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    ) -> None:
+        """Import a Stanford archive folder or a lightpack .lid into a light field store."""
+        with user_errors():
+            plan = plan_import(fmt.value, src)
+            plan.to_store(out, overwrite=overwrite, progress=progress)
+            _print_summary(Console(), f"imported {src} -> {out}", info_dict(out))
+
+    @app.command("export")
+    def export_cmd(
+        lf: Annotated[Path, typer.Argument(help="Light field store to export.")],
+        fmt: Annotated[
+            SourceFormat,
+            typer.Option("--format", "-f", help="Target format: stanford or lightpack."),
+        ],
+        out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write into.")],
+        image_format: Annotated[
+            ImageFormat | None,
+            typer.Option(
+                "--image-format",
+                help="Image files: png|jpg for stanford (default png), tif|png for "
+                "lightpack (default tif). png and tif are lossless.",
+            ),
+        ] = None,
+        slab: Annotated[
+            int | None,
+            typer.Option(help="Slab to export (stanford holds one slab)."),
+        ] = None,
+        overwrite: Annotated[
+            bool, typer.Option("--overwrite", help="Replace existing files in --out.")
+        ] = False,
+        jpeg_quality: Annotated[int, typer.Option(help="JPEG quality (jpg only).")] = 95,
+        progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    ) -> None:
+        """Export a light field store as a Stanford archive folder or a lightpack .lid."""
+        with user_errors():
+            field = open_lightfield(lf, verify=True)
+            if fmt is SourceFormat.stanford:
+                files = write_stanford(
+                    field,
+                    out,
+                    image_format=(image_format or ImageFormat.png).value,
+                    slab=slab,
+                    overwrite=overwrite,
+                    jpeg_quality=jpeg_quality,
+                    progress=progress,
+                )
+                typer.echo(f"wrote {len(files)} images to {out}")
+            else:
+                if slab is not None:
+                    raise FormatError("--slab is for stanford; a .lid holds every slab")
+                lid = write_lightpack(
+                    field,
+                    out,
+                    image_format=(image_format or ImageFormat.tif).value,
+                    overwrite=overwrite,
+                    progress=progress,
+                )
+                n = sum(s.shape[0] * s.shape[1] for s in field.slabs)
+                typer.echo(f"wrote {lid} and {n} images")
+
+    @app.command("info")
+    def info_cmd(
+        lf: Annotated[
+            Path, typer.Argument(help="Light field store (or a .lid file or Stanford folder).")
+        ],
+        as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+        verify: Annotated[
+            bool, typer.Option("--verify", help="Also check every image's checksum (store).")
+        ] = False,
+    ) -> None:
+        """Summarise a light field: slabs, sample counts, sizes, provenance."""
+        with user_errors():
+            info = info_dict(lf, verify=verify)
+            if as_json:
+                typer.echo(json.dumps(info, indent=2))
+            else:
+                _print_summary(Console(), str(lf), info)

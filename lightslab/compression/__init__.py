@@ -1,1 +1,52 @@
-"""lightslab.compression layer."""
+"""Compression (paper section 4): fixed-rate VQ + entropy coding with O(1) random access.
+
+See :mod:`._settings` for the modes, :mod:`._container` for the ``.lfz`` layout and
+:mod:`lightslab.lightfield._vq` for the random-access decoder the renderer reads.
+"""
+
+from ._api import (
+    CompressResult,
+    candidate_settings,
+    compress_lightfield,
+    compress_to_ratio,
+    decompress,
+    lfz_settings,
+    load_lfz,
+    mse,
+    psnr,
+    psnr_from_mse,
+    raw_bytes,
+)
+from ._container import CONTAINER_VERSION, LfzError, index_bytes, parse_header, read_lfz, save_lfz
+from ._settings import MODES, CompressionSettings
+from ._tiles import format_tile, parse_tile
+from ._vqcodec import estimate_shear, kmeans, nearest, order_codebook, shear_shifts
+
+__all__ = [
+    "CONTAINER_VERSION",
+    "MODES",
+    "CompressResult",
+    "CompressionSettings",
+    "LfzError",
+    "candidate_settings",
+    "compress_lightfield",
+    "compress_to_ratio",
+    "decompress",
+    "estimate_shear",
+    "format_tile",
+    "index_bytes",
+    "kmeans",
+    "lfz_settings",
+    "load_lfz",
+    "mse",
+    "nearest",
+    "order_codebook",
+    "parse_header",
+    "parse_tile",
+    "psnr",
+    "psnr_from_mse",
+    "raw_bytes",
+    "read_lfz",
+    "save_lfz",
+    "shear_shifts",
+]

@@ -28,3 +28,25 @@ __all__ = [
     "look_at",
     "slab_pixel_map",
 ]
+
+from ._source import RawSource, SampleSource, as_source, fetch_raw, pack_rgb, unpack_rgb
+
+__all__ += ["RawSource", "SampleSource", "as_source", "fetch_raw", "pack_rgb", "unpack_rgb"]
+
+from ._vq import VQSource, VQStage, fetch_vq, fetch_vq_multi
+
+__all__ += ["VQSource", "VQStage", "fetch_vq", "fetch_vq_multi"]
+
+from ._analytic import AnalyticScene, four_slab_box
+
+__all__ += ["AnalyticScene", "four_slab_box"]
+
+from ._store import (  # noqa: E402
+    LightFieldStore,
+    StoreError,
+    image_checksum,
+    open_lightfield,
+    save_lightfield,
+)
+
+__all__ += ["LightFieldStore", "StoreError", "image_checksum", "open_lightfield", "save_lightfield"]

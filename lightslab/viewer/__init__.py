@@ -1,1 +1,28 @@
-"""lightslab.viewer layer."""
+"""Viewer layer: real-time resampling of light slabs (nearest, uv-bilinear, uvst-quadrilinear)."""
+
+from ._io import write_image, write_video
+from ._orbit import orbit_cameras
+from ._reference import render_camera_numpy
+from ._render import (
+    MODES,
+    RenderError,
+    RenderResult,
+    render_camera,
+    render_camera_full,
+    render_uv_view,
+    slab_params,
+)
+
+__all__ = [
+    "MODES",
+    "RenderError",
+    "RenderResult",
+    "orbit_cameras",
+    "render_camera",
+    "render_camera_full",
+    "render_camera_numpy",
+    "render_uv_view",
+    "slab_params",
+    "write_image",
+    "write_video",
+]

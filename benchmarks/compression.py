@@ -1,0 +1,380 @@
+"""Rate-distortion benchmark for issue 6: our VQ modes (the paper's among them) against
+per-view JPEG / WebP / JPEG 2000 (OpenCV) and an x265 pseudo-video (ffmpeg), plus timings.
+
+    .venv/bin/python benchmarks/compression.py [--json out.json] [--quick | --full]
+
+Data: Lego Knights (16 x 16 x 256 x 256 crop of the Stanford archive's 17 x 17 views), the
+lightpack dragon (4 slabs of 4 x 4 x 128 x 128) and a procedurally rendered 4-slab field
+(analytic textured sphere and planes, sampled exactly; stands in for the simulated scan).
+
+PSNR is ``10 log10(255^2 / MSE)`` over every RGB sample value (Table III), against the
+decoded pixels we compressed; ratio = 3 bytes per RGB sample / compressed bytes; bits per
+pixel = 8 / ratio * 3. Peers are matched by size: each of our rows lists every peer's PSNR
+interpolated (linearly in log ratio) at the same ratio, from a quality sweep run here.
+Speeds are ratios against baselines measured in the same run: random access against raw
+packed samples through the same loop, render time from ``.lfz`` against raw samples.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from lightslab.compression import (  # noqa: E402
+    CompressionSettings,
+    compress_lightfield,
+    load_lfz,
+    mse,
+    psnr_from_mse,
+)
+from lightslab.lightfield import LightField, RawSource, VQSource  # noqa: E402
+
+
+def datasets_dir() -> Path:
+    env = os.environ.get("LIGHTSLAB_DATA")
+    return Path(env) if env else REPO.parent / "shared" / "datasets"
+
+
+# -- data ------------------------------------------------------------------------------------
+def lego_knights(n: int = 16) -> LightField:
+    from lightslab.lightfield.formats import read_stanford, stanford_slab
+
+    lf = read_stanford(datasets_dir() / "lego-knights-17x17", progress=False)
+    a = np.ascontiguousarray(np.asarray(lf.samples[0])[:n, :n, :, :, :3])
+    nt, ns = a.shape[2:4]
+    return LightField([stanford_slab(n, n, ns, nt, "lego")], [a], dict(lf.metadata))
+
+
+def dragon() -> LightField:
+    from lightslab.lightfield.formats import read_lightpack
+
+    lf = read_lightpack(datasets_dir() / "lightpack-dragon-4slab" / "unit4.lid", progress=False)
+    return LightField(list(lf.slabs), [np.ascontiguousarray(np.asarray(s)[..., :3])
+                                       for s in lf.samples], dict(lf.metadata))
+
+
+def procedural_4slab(uv_n: int = 8, st_n: int = 128) -> LightField:
+    from lightslab.lightfield import AnalyticScene, four_slab_box
+
+    scene = AnalyticScene(background_rgb=(0.0, 0.0, 0.0))
+    scene.add_sphere([0.0, 0.0, 0.0], 0.6, freq=3.0, seed=1)
+    scene.add_sphere([0.45, 0.35, 0.3], 0.3, freq=6.0, seed=2)
+    scene.add_plane([0.0, -0.7, 0.0], [1, 0, 0], [0, 0, 1], (0.9, 0.9), freq=2.0, seed=3,
+                    checker=0.25)
+    slabs = four_slab_box(uv_n=uv_n, st_n=st_n)
+    return LightField(slabs, [scene.sample_slab(s) for s in slabs], {"source": "analytic"})
+
+
+# -- our modes -------------------------------------------------------------------------------
+def run_mode(lf: LightField, s: CompressionSettings, path: Path, dataset: str) -> dict[str, Any]:
+    """Compress, reload (stage 1), measure PSNR of the full decode; one table row."""
+    res = compress_lightfield(lf, path, s)
+    t0 = time.perf_counter()
+    src = load_lfz(path)
+    load_s = time.perf_counter() - t0
+    m = mse(lf, src)
+    return {
+        "dataset": dataset, "codec": label(s), "mode": s.mode, "random_access": True,
+        "settings": s.to_dict(), "bytes": res.file_bytes, "ratio": res.ratio,
+        "bpp": 24.0 / res.ratio, "psnr_db": psnr_from_mse(m), "mse": m,
+        "train_s": res.times_s["train"], "encode_s": res.times_s["encode"],
+        "load_s": load_s, "n_train": res.n_train,
+    }
+
+
+def label(s: CompressionSettings) -> str:
+    V, U, T, S = s.tile
+    k = f"k={s.codebook}" + (f"+{s.codebook2}" if s.mode == "residual" else "")
+    return f"{s.mode} {U}x{V}x{T}x{S} {k}"
+
+
+# -- random access ---------------------------------------------------------------------------
+@nb.njit(cache=True)
+def _ra_loop(fetch: Any, src: Any, q: Any) -> int:
+    acc = np.uint32(0)
+    for i in range(q.shape[0]):
+        acc ^= fetch(src, q[i, 0], q[i, 1], q[i, 2], q[i, 3], q[i, 4])
+    return int(acc)
+
+
+def random_queries(lf: LightField | VQSource, n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    ks = rng.integers(0, len(lf.slabs), n)
+    shapes = np.array([s.shape for s in lf.slabs])[ks]
+    cols = [ks] + [(rng.random(n) * shapes[:, i]).astype(np.int64) for i in range(4)]
+    return np.ascontiguousarray(np.stack(cols, axis=1).astype(np.int64))
+
+
+def random_access_msps(source: Any, q: np.ndarray, repeats: int = 3) -> float:
+    _ra_loop(source.numba_fetch, source.numba_src, q[:10])  # compile
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _ra_loop(source.numba_fetch, source.numba_src, q)
+        best = min(best, time.perf_counter() - t0)
+    return q.shape[0] / best / 1e6
+
+
+# -- rendering -------------------------------------------------------------------------------
+def bench_camera(lf: LightField, size: int = 512) -> Any:
+    from lightslab.lightfield import PinholeCamera, look_at
+
+    slab = lf.slabs[0]
+    uvc = slab.uv.tex_to_xyzw(np.array([0.5, 0.5]))
+    stc = slab.st.tex_to_xyzw(np.array([0.5, 0.5]))
+    uvc = uvc[:3] / uvc[3]
+    stc = stc[:3] / stc[3]
+    axis = stc - uvc
+    eye = uvc - 0.25 * axis
+    up = np.array([0.0, 1.0, 0.0]) if abs(axis[1]) < 0.9 * np.linalg.norm(axis) else np.array(
+        [1.0, 0.0, 0.0])
+    corners = slab.st.corners_xyzw[:, :3] / slab.st.corners_xyzw[:, 3:4]
+    half = 0.5 * float(np.max(np.linalg.norm(corners - stc, axis=1)))
+    f = 0.5 * size * float(np.linalg.norm(stc - eye)) / max(half, 1e-9)
+    T = look_at(eye, stc, up)
+    return PinholeCamera(f, f, (size - 1) / 2, (size - 1) / 2, size, size, T)
+
+
+def render_ms(source: Any, camera: Any, repeats: int = 5) -> float:
+    from lightslab.viewer import render_camera
+
+    render_camera(source, camera, mode="uvst")
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        render_camera(source, camera, mode="uvst")
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
+
+
+# -- peers -----------------------------------------------------------------------------------
+def _views(lf: LightField) -> list[np.ndarray]:
+    out = []
+    for a in lf.samples:
+        arr = np.asarray(a)
+        nv, nu = arr.shape[:2]
+        for iv in range(nv):
+            cols = range(nu) if iv % 2 == 0 else range(nu - 1, -1, -1)  # serpentine
+            out.extend(arr[iv, iu, :, :, :3] for iu in cols)
+    return out
+
+
+def _image_peer(views: list[np.ndarray], ext: str, params: list[int]) -> tuple[int, float]:
+    import cv2
+
+    nbytes, sse, n = 0, 0.0, 0
+    for v in views:
+        ok, buf = cv2.imencode(ext, np.ascontiguousarray(v[..., ::-1]), params)
+        if not ok:
+            raise RuntimeError(f"OpenCV could not encode {ext}")
+        nbytes += buf.size
+        dec = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
+        d = (dec.astype(np.int64) - v.astype(np.int64)).ravel()
+        sse += float(d @ d)
+        n += d.size
+    return nbytes, psnr_from_mse(sse / n)
+
+
+def image_peers(lf: LightField, dataset: str, quick: bool) -> list[dict[str, Any]]:
+    import cv2
+
+    views = _views(lf)
+    raw = sum(v.size for v in views)
+    sweeps = {
+        "JPEG": (".jpg", [cv2.IMWRITE_JPEG_QUALITY], [5, 10, 20, 35, 50, 75] if not quick
+                 else [10, 35, 75]),
+        "WebP": (".webp", [cv2.IMWRITE_WEBP_QUALITY], [1, 5, 15, 30, 50, 75] if not quick
+                 else [5, 30, 75]),
+        "JPEG2000": (".jp2", [cv2.IMWRITE_JPEG2000_COMPRESSION_X1000],
+                     [5, 10, 20, 40, 80, 160] if not quick else [10, 40, 160]),
+    }
+    rows = []
+    for name, (ext, key, qs) in sweeps.items():
+        for q in qs:
+            t0 = time.perf_counter()
+            nbytes, p = _image_peer(views, ext, [*key, q])
+            rows.append({"dataset": dataset, "codec": f"{name} q={q}", "peer": name,
+                         "random_access": "per view", "bytes": nbytes, "ratio": raw / nbytes,
+                         "bpp": 24.0 * nbytes / raw, "psnr_db": p,
+                         "encode_s": time.perf_counter() - t0})
+    return rows
+
+
+def x265_peer(lf: LightField, dataset: str, quick: bool) -> list[dict[str, Any]]:
+    ffmpeg = shutil.which("ffmpeg")
+    if ffmpeg is None:
+        print("ffmpeg not installed: x265 peer skipped", file=sys.stderr)
+        return []
+    rows = []
+    for k, a in enumerate(lf.samples):
+        del k, a
+    views = _views(lf)
+    shapes = {v.shape for v in views}
+    if len(shapes) != 1:
+        return []
+    h, w, _ = views[0].shape
+    frames = np.ascontiguousarray(np.stack(views))
+    raw = frames.size
+    for crf in ([20, 28, 36] if quick else [16, 22, 28, 34, 40]):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "v.hevc"
+            t0 = time.perf_counter()
+            enc = subprocess.run(
+                [ffmpeg, "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s",
+                 f"{w}x{h}", "-i", "-", "-c:v", "libx265", "-preset", "fast", "-crf",
+                 str(crf), "-pix_fmt", "yuv444p", "-x265-params", "log-level=error", "-f",
+                 "hevc", str(out)],
+                input=frames.tobytes(), capture_output=True, check=False)
+            if enc.returncode != 0:
+                print(f"x265 failed: {enc.stderr.decode()[-300:]}", file=sys.stderr)
+                return rows
+            enc_s = time.perf_counter() - t0
+            dec = subprocess.run([ffmpeg, "-v", "error", "-i", str(out), "-f", "rawvideo",
+                                  "-pix_fmt", "rgb24", "-"], capture_output=True, check=True)
+            back = np.frombuffer(dec.stdout, np.uint8).reshape(frames.shape)
+            d = (back.astype(np.int64) - frames.astype(np.int64)).ravel()
+            nbytes = out.stat().st_size
+            rows.append({"dataset": dataset, "codec": f"x265 crf={crf}", "peer": "x265",
+                         "random_access": False, "bytes": nbytes, "ratio": raw / nbytes,
+                         "bpp": 24.0 * nbytes / raw, "psnr_db": psnr_from_mse(float(d @ d)
+                                                                            / d.size),
+                         "encode_s": enc_s})
+    return rows
+
+
+def peer_at_ratio(peers: list[dict[str, Any]], name: str, ratio: float) -> float | None:
+    """A peer's PSNR at ``ratio``, linear in log(ratio) between its sweep points."""
+    pts = sorted((math.log(r["ratio"]), r["psnr_db"]) for r in peers if r.get("peer") == name)
+    if len(pts) < 2:
+        return None
+    x = math.log(ratio)
+    if x < pts[0][0] or x > pts[-1][0]:
+        return None
+    xs, ys = zip(*pts, strict=True)
+    return float(np.interp(x, xs, ys))
+
+
+# -- main ------------------------------------------------------------------------------------
+def mode_list(name: str, quick: bool, full: bool) -> list[CompressionSettings]:
+    base = CompressionSettings()
+    if name == "lego":
+        paper = [256, 1024] if quick else [256, 1024, 4096]
+        ours: list[CompressionSettings] = [base.with_(mode="ordered", codebook=k)
+                                           for k in ([256, 1024] if quick else
+                                                     [256, 1024, 4096])]
+        if not quick:
+            ours.append(base.with_(mode="residual", codebook=1024, codebook2=64))
+        if full:
+            ours += [base.with_(mode="ycc", codebook=4096),
+                     base.with_(mode="ordered", codebook=16384),
+                     base.with_(mode="ordered", codebook=4096, tile=(4, 4, 2, 2)),
+                     base.with_(mode="residual", codebook=4096, codebook2=256),
+                     base.with_(mode="ordered", codebook=1024, shear="auto")]
+    else:
+        paper = [256, 1024]
+        ours = [base.with_(mode="ordered", codebook=k) for k in (256, 1024)]
+        if not quick:
+            ours.append(base.with_(mode="residual", codebook=1024, codebook2=64))
+    return [base.with_(mode="paper", codebook=k) for k in paper] + ours
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--quick", action="store_true", help="fewer modes and qualities")
+    ap.add_argument("--full", action="store_true", help="more modes (slow)")
+    ap.add_argument("--datasets", default="lego,dragon,box",
+                    help="comma list of lego, dragon, box")
+    args = ap.parse_args(argv)
+
+    loaders = {"lego": lego_knights, "dragon": dragon, "box": procedural_4slab}
+    rows: list[dict[str, Any]] = []
+    speed: list[dict[str, Any]] = []
+    t_start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.datasets.split(","):
+            lf = loaders[name]()
+            print(f"[{name}] {lf.n_samples / 1e6:.1f} M samples", file=sys.stderr, flush=True)
+            peers = image_peers(lf, name, args.quick) + x265_peer(lf, name, args.quick)
+            ours = []
+            for i, s in enumerate(mode_list(name, args.quick, args.full)):
+                path = Path(tmp) / f"{name}{i}.lfz"
+                r = run_mode(lf, s, path, name)
+                for peer in ("JPEG", "WebP", "JPEG2000", "x265"):
+                    r[f"{peer}_db_at_ratio"] = peer_at_ratio(peers, peer, r["ratio"])
+                print(f"  {r['codec']}: {r['psnr_db']:.2f} dB at {r['ratio']:.1f}:1 "
+                      f"(train {r['train_s']:.1f} s, encode {r['encode_s']:.1f} s)",
+                      file=sys.stderr, flush=True)
+                ours.append((r, path))
+            rows += [r for r, _ in ours] + peers
+            # speeds: the paper-mode k=1024 file and our best-PSNR file, against raw
+            q = random_queries(lf, 4_000_000 if args.quick else 20_000_000)
+            raw_src = RawSource.from_lightfield(lf)
+            raw_msps = random_access_msps(raw_src, q)
+            cam = bench_camera(lf)
+            try:
+                raw_ms = render_ms(lf, cam)
+            except ImportError:
+                raw_ms = math.nan
+            picks = {"paper k=1024": next(p for r, p in ours if r["mode"] == "paper"
+                                          and r["settings"]["codebook"] == 1024)}
+            best = max(ours, key=lambda rp: rp[0]["psnr_db"] if rp[0]["mode"] != "paper"
+                       else -1)
+            picks[f"best: {best[0]['codec']}"] = best[1]
+            for what, path in picks.items():
+                src = load_lfz(path)
+                msps = random_access_msps(src, q)
+                ms = render_ms(src, cam) if not math.isnan(raw_ms) else math.nan
+                speed.append({"dataset": name, "file": what, "random_access_msps": msps,
+                              "raw_random_access_msps": raw_msps,
+                              "random_access_vs_raw": msps / raw_msps,
+                              "render_ms": ms, "raw_render_ms": raw_ms,
+                              "render_vs_raw": ms / raw_ms})
+    result = {"rows": rows, "speed": speed, "wall_s": time.perf_counter() - t_start,
+              "machine": {"cpus": os.cpu_count()}}
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1, default=float))
+    print_tables(result)
+    return result
+
+
+def print_tables(result: dict[str, Any]) -> None:
+    def f(x: Any, fmt: str) -> str:
+        return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+    print("\nSpeed (same run; ratios against raw samples through the same code)")
+    print(f"{'data':7} {'file':34} {'RA M/s':>8} {'raw M/s':>8} {'RA/raw':>7} "
+          f"{'render ms':>10} {'raw ms':>8} {'ms/raw':>7}")
+    for s in result["speed"]:
+        print(f"{s['dataset']:7} {s['file'][:34]:34} {s['random_access_msps']:8.0f} "
+              f"{s['raw_random_access_msps']:8.0f} {s['random_access_vs_raw']:7.2f} "
+              f"{f(s['render_ms'], '10.1f')} {f(s['raw_render_ms'], '8.1f')} "
+              f"{f(s['render_vs_raw'], '7.2f')}")
+    print("\nRate-distortion (PSNR over all RGB samples; peers interpolated at the same ratio)")
+    print(f"{'data':7} {'codec':30} {'ratio':>7} {'bpp':>6} {'PSNR':>6} {'JPEG':>6} "
+          f"{'WebP':>6} {'J2K':>6} {'x265':>6} {'train s':>8} {'enc s':>6} {'load s':>6}")
+    for r in result["rows"]:
+        print(f"{r['dataset']:7} {r['codec'][:30]:30} {r['ratio']:7.1f} {r['bpp']:6.3f} "
+              f"{r['psnr_db']:6.2f} {f(r.get('JPEG_db_at_ratio'), '6.2f')} "
+              f"{f(r.get('WebP_db_at_ratio'), '6.2f')} {f(r.get('JPEG2000_db_at_ratio'), '6.2f')} "
+              f"{f(r.get('x265_db_at_ratio'), '6.2f')} {f(r.get('train_s'), '8.1f')} "
+              f"{f(r.get('encode_s'), '6.1f')} {f(r.get('load_s'), '6.2f')}")
+
+
+if __name__ == "__main__":
+    main()

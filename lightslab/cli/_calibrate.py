@@ -1,0 +1,263 @@
+"""``lightslab board`` and ``lightslab calibrate intrinsics|gantry|plan``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+import yaml
+from rich.console import Console
+from rich.table import Table
+
+from ._errors import user_errors
+
+console = Console()
+
+calibrate_app = typer.Typer(
+    help="Calibrate the camera lens (mrcal) and the gantry geometry.", no_args_is_help=True
+)
+
+
+def board(
+    out: Annotated[Path, typer.Option(help="board.png or board.pdf (board.yaml goes next to it)")],
+    squares: Annotated[tuple[int, int], typer.Option(help="squares across and down: NX NY")] = (
+        14,
+        10,
+    ),
+    square_mm: Annotated[float, typer.Option(help="chessboard square size, mm")] = 20.0,
+    marker_mm: Annotated[
+        float | None, typer.Option(help="marker size, mm (default 0.7 x square)")
+    ] = None,
+    px_per_mm: Annotated[float, typer.Option(help="raster resolution, pixels per mm")] = 10.0,
+    margin_mm: Annotated[float, typer.Option(help="white margin around the board, mm")] = 15.0,
+) -> None:
+    """Write a printable ChArUco board (AprilTag 36h11 markers) at true scale + board.yaml."""
+    from lightslab.calibration import BoardSpec, write_board
+
+    with user_errors():
+        spec = BoardSpec(
+            squares=squares,
+            square_mm=square_mm,
+            marker_mm=marker_mm if marker_mm is not None else round(0.7 * square_mm, 3),
+            px_per_mm=px_per_mm,
+            margin_mm=margin_mm,
+        )
+        image, yml = write_board(spec, out)
+        w, h = spec.size_mm
+        console.print(
+            f"wrote [bold]{image}[/] ({w:g} x {h:g} mm board, "
+            f"{spec.squares[0]} x {spec.squares[1]} "
+            f"squares of {spec.square_mm:g} mm, markers {spec.marker_mm:g} mm) and [bold]{yml}[/]"
+        )
+        console.print("print at 100% (no 'fit to page'); measure a square to check the scale")
+
+
+@calibrate_app.command("intrinsics")
+def intrinsics(
+    images: Annotated[list[Path], typer.Argument(help="board images (one camera)")],
+    board: Annotated[Path, typer.Option("--board", help="board.yaml written by `lightslab board`")],
+    out: Annotated[Path, typer.Option(help="output .cameramodel")] = Path("cam.cameramodel"),
+    model: Annotated[str, typer.Option(help="opencv8 | splined | LENSMODEL_...")] = "opencv8",
+    distance_mm: Annotated[
+        float, typer.Option(help="st-plane distance for the uncertainty, mm")
+    ] = 500.0,
+    plot: Annotated[
+        Path | None, typer.Option(help="residual/uncertainty plot (default OUT.png)")
+    ] = None,
+    corners: Annotated[
+        Path | None, typer.Option(help="also write corners.vnl for mrcal tools")
+    ] = None,
+    cross_validate: Annotated[bool, typer.Option(help="odd/even split projection diff")] = True,
+) -> None:
+    """Calibrate the lens with mrcal from board images; writes a .cameramodel and a plot."""
+    from lightslab.calibration import (
+        calibrate_intrinsics,
+        detect_images,
+        load_board,
+        plot_intrinsics,
+        write_corners_vnl,
+    )
+
+    with user_errors():
+        spec = load_board(board)
+        dets, errors = detect_images(images, spec)
+        for e in errors:
+            console.print(f"[yellow]skipped:[/] {e}")
+        if corners is not None:
+            write_corners_vnl(corners, dets, failed=[e.split(":")[0] for e in errors])
+        if not dets:
+            raise ValueError(f"no usable board in any of the {len(images)} images (see above)")
+        res = calibrate_intrinsics(
+            dets, spec, model, distance_mm=distance_mm, cross_validate=cross_validate
+        )
+        res.save(out)
+        plot_path = plot if plot is not None else out.with_suffix(".png")
+        plot_intrinsics(res, plot_path)
+        s = res.summary()
+        t = Table(title=f"{s['lensmodel']} ({len(dets)} images, {len(errors)} skipped)")
+        t.add_column("quantity")
+        t.add_column("value", justify="right")
+        for key in ("fx", "fy", "cx", "cy"):
+            t.add_row(key, f"{s[key]:.3f} px")
+        t.add_row("RMS reprojection error", f"{s['rms_px']:.3f} px")
+        t.add_row("corners used / outliers", f"{s['points']} / {s['outliers']}")
+        t.add_row(
+            f"uncertainty at {distance_mm:g} mm (1σ)",
+            f"median {s['uncertainty_px_median']:.3f}, max {s['uncertainty_px_max']:.3f} px",
+        )
+        if "cross_validation_px_median" in s:
+            t.add_row(
+                "odd/even cross-validation diff",
+                f"median {s['cross_validation_px_median']:.3f}, "
+                f"max {s['cross_validation_px_max']:.3f} px",
+            )
+        console.print(t)
+        for w in res.warnings:
+            console.print(f"[yellow]warning:[/] {w}")
+        console.print(f"wrote [bold]{out}[/] and [bold]{plot_path}[/]")
+
+
+def _load_captures(path: Path) -> list[dict[str, float | str]]:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such observation file")
+    try:
+        d = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: not valid YAML ({exc})") from exc
+    caps = d.get("captures") if isinstance(d, dict) else None
+    if not isinstance(caps, list):
+        raise ValueError(f"{path}: expected a 'captures:' list")
+    out = []
+    for i, c in enumerate(caps):
+        missing = [k for k in ("image", "x_mm", "y_mm", "pan_deg", "tilt_deg") if k not in c]
+        if missing:
+            raise ValueError(f"{path}: capture {i} lacks {missing}")
+        c = dict(c)
+        c["image"] = str((path.parent / str(c["image"])).resolve())
+        out.append(c)
+    return out
+
+
+@calibrate_app.command("gantry")
+def gantry(
+    observations: Annotated[
+        list[Path],
+        typer.Argument(
+            help="observation YAML files: 'captures:' of {image, x_mm, y_mm, pan_deg, "
+            "tilt_deg, turntable_deg} (images relative to the file)"
+        ),
+    ],
+    board: Annotated[Path, typer.Option("--board", help="board.yaml")],
+    camera: Annotated[Path, typer.Option(help="lens .cameramodel from `calibrate intrinsics`")],
+    out: Annotated[Path, typer.Option(help="output gantry.yaml")] = Path("gantry.yaml"),
+) -> None:
+    """Solve the gantry geometry (linear axes, pan/tilt lines, turntable axis) from board
+    images taken at known joint positions.
+
+    Planning and capturing the poses on the rig itself goes through the acquisition daemon,
+    which does not exist yet: use `lightslab calibrate plan`, capture those poses, and list
+    them in an observation file.
+    """
+    from lightslab.calibration import (
+        DetectionError,
+        GantryObservation,
+        LensModel,
+        detect_corners,
+        load_board,
+        read_image,
+        solve_gantry,
+    )
+
+    with user_errors():
+        spec = load_board(board)
+        lens = LensModel.from_cameramodel(camera)
+        obs = []
+        for f in observations:
+            for c in _load_captures(f):
+                try:
+                    det = detect_corners(read_image(str(c["image"])), spec, source=str(c["image"]))
+                except DetectionError as exc:
+                    console.print(f"[yellow]skipped:[/] {exc}")
+                    continue
+                pose = np.array(
+                    [
+                        float(c["x_mm"]),
+                        float(c["y_mm"]),
+                        np.deg2rad(float(c["pan_deg"])),
+                        np.deg2rad(float(c["tilt_deg"])),
+                        np.deg2rad(float(c.get("turntable_deg", 0.0))),
+                    ]
+                )
+                obs.append(GantryObservation(pose, det.grid, source=str(c["image"])))
+        geom = solve_gantry(obs, spec, lens)
+        geom.save(out)
+        t = Table(title=f"gantry geometry ({geom.n_captures} captures, rms {geom.rms_px:.3f} px)")
+        t.add_column("quantity")
+        t.add_column("value", justify="right")
+        for k, v in geom.report().items():
+            t.add_row(k, f"{v:.4f}")
+        for k, v in geom.sigma.items():
+            t.add_row(f"σ {k}", f"{v:.3g}")
+        console.print(t)
+        console.print(f"wrote [bold]{out}[/]")
+
+
+@calibrate_app.command("plan")
+def plan(
+    board: Annotated[Path, typer.Option("--board", help="board.yaml")],
+    camera: Annotated[Path, typer.Option(help="lens .cameramodel")],
+    out: Annotated[Path, typer.Option(help="pose list YAML")] = Path("gantry-poses.yaml"),
+    n_poses: Annotated[int, typer.Option(help="number of poses")] = 40,
+    x_travel_mm: Annotated[tuple[float, float], typer.Option(help="x travel, mm")] = (
+        -500.0,
+        500.0,
+    ),
+    y_travel_mm: Annotated[tuple[float, float], typer.Option(help="y travel, mm")] = (
+        -250.0,
+        250.0,
+    ),
+    board_distance_mm: Annotated[float, typer.Option(help="home camera to board, mm")] = 500.0,
+) -> None:
+    """Propose a well-conditioned gantry calibration pose set for a rig's travel."""
+    from lightslab.calibration import GantryNominal, LensModel, load_board, plan_gantry_poses
+
+    with user_errors():
+        spec = load_board(board)
+        lens = LensModel.from_cameramodel(camera)
+        nominal = GantryNominal(turntable_point_mm=(0.0, 0.0, board_distance_mm))
+        p = plan_gantry_poses(
+            spec,
+            lens,
+            x_travel_mm=x_travel_mm,
+            y_travel_mm=y_travel_mm,
+            n_poses=n_poses,
+            nominal=nominal,
+        )
+        caps = [
+            {
+                "image": f"gantry-{i:03d}.png",
+                "x_mm": float(r[0]),
+                "y_mm": float(r[1]),
+                "pan_deg": float(np.degrees(r[2])),
+                "tilt_deg": float(np.degrees(r[3])),
+                "turntable_deg": float(np.degrees(r[4])),
+            }
+            for i, r in enumerate(p.poses)
+        ]
+        out.write_text(
+            yaml.safe_dump(
+                {"predicted_sigma": p.predicted_sigma, "captures": caps}, sort_keys=False
+            )
+        )
+        console.print(
+            f"wrote {len(caps)} poses to [bold]{out}[/]; predicted σ pan point "
+            f"{p.predicted_sigma['pan_point_mm']:.3f} mm, tilt point "
+            f"{p.predicted_sigma['tilt_point_mm']:.3f} mm at 0.1 px corner noise"
+        )
+
+
+def register(app: typer.Typer) -> None:
+    app.command("board")(board)
+    app.add_typer(calibrate_app, name="calibrate")

@@ -1,0 +1,153 @@
+"""``lightslab compress`` and ``decompress``: the paper's VQ + entropy coding (issue 6)."""
+
+from __future__ import annotations
+
+import time
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+
+from ._errors import user_errors
+
+console = Console(stderr=True)
+
+
+class ModeName(StrEnum):
+    paper = "paper"
+    ordered = "ordered"
+    ycc = "ycc"
+    residual = "residual"
+
+
+class EntropyName(StrEnum):
+    zstd = "zstd"
+    gzip = "gzip"
+
+
+def _progress() -> tuple[Progress, Any]:
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn(
+        "{task.completed}/{task.total}"), TimeElapsedColumn(), console=console)
+    tasks: dict[str, TaskID] = {}
+
+    def report(stage: str, done: int, total: int) -> None:
+        if stage not in tasks:
+            tasks[stage] = bar.add_task(stage, total=max(total, 1))
+        bar.update(tasks[stage], completed=done, total=max(total, 1))
+
+    return bar, report
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def compress(
+        lf_path: Annotated[Path, typer.Argument(
+            metavar="LF", help="light field: store folder, .lid file or Stanford folder")],
+        out: Annotated[Path, typer.Option("--out", "-o", help="the .lfz file to write")],
+        tile: Annotated[str, typer.Option(help="tile UxVxTxS samples (paper: 2x2x2x2 or "
+                                                "1x1x2x2)")] = "2x2x2x2",
+        codebook: Annotated[int, typer.Option(help="codewords, 1..65536")] = 16384,
+        codebook2: Annotated[int, typer.Option(help="residual stage codewords")] = 256,
+        train_fraction: Annotated[float, typer.Option(help="fraction of tiles to train on")]
+        = 0.05,
+        entropy: Annotated[EntropyName, typer.Option(help="entropy coder")] = EntropyName.zstd,
+        mode: Annotated[ModeName, typer.Option(help="paper (exact), ordered, ycc, residual")]
+        = ModeName.ordered,
+        target_ratio: Annotated[float | None, typer.Option(
+            help="pick the best-PSNR mode whose file reaches R:1 (overrides mode/codebook)")]
+        = None,
+        shear: Annotated[str | None, typer.Option(
+            help="shear tiles along a focal plane: 'auto' or st px per uv step")] = None,
+        niter: Annotated[int, typer.Option(help="k-means iterations")] = 10,
+        seed: Annotated[int, typer.Option(help="training seed")] = 0,
+        scheduler: Annotated[str | None, typer.Option(
+            help="dask.distributed scheduler address (default: in-process)")] = None,
+        overwrite: Annotated[bool, typer.Option(help="replace an existing --out")] = False,
+    ) -> None:
+        """Compress a light field into one .lfz file (VQ + zstd/gzip, O(1) random access)."""
+        with user_errors():
+            from lightslab.compression import (
+                CompressionSettings,
+                compress_lightfield,
+                compress_to_ratio,
+                parse_tile,
+            )
+            from lightslab.lightfield.formats import load_lightfield
+
+            if out.exists() and not overwrite:
+                raise FileExistsError(f"{out} exists (use --overwrite)")
+            shear_v: str | float | None = None
+            if shear is not None:
+                shear_v = "auto" if shear == "auto" else float(shear)
+            s = CompressionSettings(
+                mode=mode.value,  # type: ignore[arg-type]
+                tile=parse_tile(tile), codebook=codebook, codebook2=codebook2,
+                train_fraction=train_fraction, entropy=entropy.value,  # type: ignore[arg-type]
+                niter=niter, seed=seed, shear=shear_v,
+            )
+            t0 = time.perf_counter()
+            lf = load_lightfield(lf_path, progress=True)
+            load_s = time.perf_counter() - t0
+            bar, report = _progress()
+            with bar:
+                if target_ratio is not None:
+                    res, tried = compress_to_ratio(lf, out, target_ratio, s, scheduler, report)
+                    for t in tried:
+                        console.print(f"  tried {t['settings']['mode']} k={t['settings']['codebook']}"
+                                      f": {t['psnr_db']:.2f} dB at {t['ratio']:.1f}:1")
+                else:
+                    res = compress_lightfield(lf, out, s, scheduler, report)
+            t = res.times_s
+            print(f"{out}: {res.file_bytes / 1e6:.3f} MB, ratio {res.ratio:.1f}:1 "
+                  f"({res.bits_per_sample:.3f} bits/sample), PSNR {res.psnr_db:.2f} dB, "
+                  f"mode {res.settings.mode} k={res.settings.codebook}")
+            print(f"times: load {load_s:.1f} s, train {t['train']:.1f} s, encode "
+                  f"{t['encode']:.1f} s, write {t['write']:.1f} s")
+
+    @app.command()
+    def decompress(
+        lfz: Annotated[Path, typer.Argument(metavar="X.lfz", help="compressed light field")],
+        out: Annotated[Path, typer.Option("--out", "-o", help="store folder to write")],
+        reference: Annotated[Path | None, typer.Option(
+            help="original light field to measure PSNR against (default: the PSNR recorded "
+                 "at compression)")] = None,
+        overwrite: Annotated[bool, typer.Option(help="replace an existing --out")] = False,
+    ) -> None:
+        """Decompress a .lfz file into a light field store (every sample dequantised)."""
+        with user_errors():
+            from lightslab.compression import psnr, raw_bytes, read_lfz
+            from lightslab.lightfield import LightField, save_lightfield
+
+            t0 = time.perf_counter()
+            src, header = read_lfz(lfz)
+            load_s = time.perf_counter() - t0
+            bar, report = _progress()
+            samples = []
+            with bar:
+                for k in range(len(src.slabs)):
+                    report("dequantise", k, len(src.slabs))
+                    samples.append(src.decode_slab(k))
+                report("dequantise", len(src.slabs), len(src.slabs))
+            lf = LightField(list(src.slabs), samples, dict(src.metadata), src.background_rgb)
+            t1 = time.perf_counter()
+            dec_s = t1 - t0 - load_s
+            save_lightfield(lf, out, overwrite=overwrite, progress=True)
+            write_s = time.perf_counter() - t1
+            if reference is not None:
+                from lightslab.lightfield.formats import load_lightfield
+
+                p = psnr(load_lightfield(reference), lf)
+                how = f"against {reference}"
+            else:
+                p = header.stats.get("psnr_db")
+                p = float("inf") if p is None and header.stats.get("mse") == 0 else p
+                how = "recorded at compression"
+            ratio = raw_bytes(src) / lfz.stat().st_size
+            ptxt = "unknown" if p is None else f"{float(p):.2f} dB"
+            print(f"{out}: {len(src.slabs)} slab(s), {src.n_samples / 1e6:.1f} M samples; "
+                  f"ratio {ratio:.1f}:1, PSNR {ptxt} ({how})")
+            print(f"times: load (entropy decode) {load_s:.2f} s, dequantise {dec_s:.2f} s, "
+                  f"write {write_s:.1f} s")

@@ -1,0 +1,202 @@
+"""Public compression API: ``compress_lightfield``, ``load_lfz``, ``psnr``, target ratios.
+
+Conventions: the compression ratio counts raw bytes, 3 per RGB sample over all slabs,
+divided by the ``.lfz`` file's size; PSNR is ``10 log10(255^2 / MSE)`` with the MSE over
+every RGB sample value of every slab (Table III), against the samples that were compressed.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lightslab.lightfield import LightField
+from lightslab.lightfield._source import unpack_rgb
+from lightslab.lightfield._vq import VQSource
+
+from ._container import read_lfz, save_lfz
+from ._settings import CompressionSettings
+from ._vqcodec import (
+    Progress,
+    TiledField,
+    build_source,
+    encode_all,
+    estimate_shear,
+    shear_shifts,
+    train_codebooks,
+)
+
+
+@dataclass
+class CompressResult:
+    """What a compression produced and what it cost."""
+
+    source: VQSource
+    path: Path
+    file_bytes: int
+    raw_bytes: int
+    settings: CompressionSettings
+    times_s: dict[str, float] = field(default_factory=dict)
+    n_train: int = 0
+    mse: float = math.nan
+
+    @property
+    def psnr_db(self) -> float:
+        return psnr_from_mse(self.mse)
+
+    @property
+    def ratio(self) -> float:
+        return self.raw_bytes / self.file_bytes
+
+    @property
+    def bits_per_sample(self) -> float:
+        """File bits per RGB sample (the paper's bits/pixel)."""
+        return 8.0 * self.file_bytes / (self.raw_bytes / 3)
+
+
+def raw_bytes(lf: LightField | VQSource) -> int:
+    return 3 * int(sum(int(np.prod(s.shape)) for s in lf.slabs))
+
+
+def _shifts(lf: LightField, settings: CompressionSettings) -> tuple[list[Any], list[Any]]:
+    rows, cols = [], []
+    for k, slab in enumerate(lf.slabs):
+        nv, nu = slab.shape[:2]
+        if settings.shear is None:
+            d = 0.0
+        elif settings.shear == "auto":
+            d = estimate_shear(lf.samples[k])
+        else:
+            d = float(settings.shear)
+        rows.append(shear_shifts(d, nv))
+        cols.append(shear_shifts(d, nu))
+    return rows, cols
+
+
+def compress_lightfield(
+    lf: LightField,
+    out: str | Path,
+    settings: CompressionSettings | None = None,
+    scheduler: str | Any | None = None,
+    progress: Progress | None = None,
+    measure: bool = True,
+) -> CompressResult:
+    """Train, encode and write ``lf`` as ``out`` (.lfz). Deterministic in ``settings``.
+
+    With ``measure`` the PSNR against ``lf`` is computed (full decode) and recorded in the
+    file's header ``stats``.
+
+    ``scheduler``: None (in-process), a dask.distributed ``Client`` or its address; the
+    file is byte-identical either way.
+    """
+    s = settings or CompressionSettings()
+    t0 = time.perf_counter()
+    shift_row, shift_col = _shifts(lf, s)
+    tf = TiledField(lf, s.tile, shift_row, shift_col)
+    tr = train_codebooks(tf, s, progress)
+    t1 = time.perf_counter()
+    indices = encode_all(tf, tr.codebooks, s, scheduler, progress)
+    t2 = time.perf_counter()
+    meta = dict(lf.metadata)
+    source = build_source(tf, tr.codebooks, indices, meta)
+    m = mse(lf, source) if measure else math.nan
+    times = {"train": tr.train_s, "shear": t1 - t0 - tr.train_s, "encode": t2 - t1}
+    # only deterministic figures go into the file (same settings + data -> same bytes)
+    stats = {"psnr_db": psnr_from_mse(m) if measure else None, "mse": m if measure else None,
+             "n_train": tr.n_train}
+    size = save_lfz(source, out, s.to_dict(), s.entropy, s.level, byte_planes=False,
+                    index_order=(2, 0, 3, 1) if s.ordered else (0, 1, 2, 3), stats=stats)
+    t3 = time.perf_counter()
+    return CompressResult(
+        source, Path(out), size, raw_bytes(lf), s,
+        {**times, "write": t3 - t2, "total": t3 - t0}, tr.n_train, m,
+    )
+
+
+def load_lfz(path: str | Path) -> VQSource:
+    """Stage 1 of decompression: read and entropy-decode; the result renders directly."""
+    return read_lfz(path)[0]
+
+
+def lfz_settings(path: str | Path) -> CompressionSettings:
+    return CompressionSettings.from_dict(read_lfz(path)[1].settings)
+
+
+def mse(lf: LightField, source: VQSource | LightField) -> float:
+    """Mean squared error over all RGB sample values of all slabs."""
+    sse, n = 0.0, 0
+    for k in range(len(lf.slabs)):
+        a = np.asarray(lf.samples[k])[..., :3]
+        if isinstance(source, VQSource):
+            b = unpack_rgb(source.decode_slab_packed(k))
+        else:
+            b = np.asarray(source.samples[k])[..., :3]
+        for iv in range(a.shape[0]):  # per uv row: bounded memory, int64 sums
+            d = (a[iv].astype(np.int64) - b[iv].astype(np.int64)).ravel()
+            sse += float(np.dot(d, d))
+            n += d.size
+    return sse / n
+
+
+def psnr_from_mse(m: float) -> float:
+    if math.isnan(m):
+        return math.nan
+    return math.inf if m == 0 else 10.0 * math.log10(255.0**2 / m)
+
+
+def psnr(lf: LightField, source: VQSource | LightField) -> float:
+    """PSNR (dB) of ``source`` against ``lf``: ``10 log10(255^2 / MSE)`` (Table III)."""
+    return psnr_from_mse(mse(lf, source))
+
+
+def decompress(path: str | Path) -> LightField:
+    """Both stages: the full light field (every sample dequantised)."""
+    return load_lfz(path).to_lightfield()
+
+
+# -- --target-ratio -----------------------------------------------------------------------------
+def candidate_settings(base: CompressionSettings) -> list[CompressionSettings]:
+    """The ladder ``--target-ratio`` searches: our best modes over codebook sizes, small
+    to large (each larger setting costs bytes and gains PSNR)."""
+    out = []
+    for k in (256, 1024, 4096, 16384):
+        out.append(base.with_(mode="ycc", codebook=k))
+    for k1, k2 in ((256, 256), (1024, 256), (4096, 256), (4096, 1024)):
+        out.append(base.with_(mode="residual", codebook=k1, codebook2=k2))
+    return out
+
+
+def compress_to_ratio(
+    lf: LightField,
+    out: str | Path,
+    target_ratio: float,
+    base: CompressionSettings | None = None,
+    scheduler: str | Any | None = None,
+    progress: Progress | None = None,
+    candidates: list[CompressionSettings] | None = None,
+) -> tuple[CompressResult, list[dict[str, Any]]]:
+    """Best PSNR among :func:`candidate_settings` whose file reaches ``target_ratio``:1.
+
+    Tries candidates from the smallest; raises ValueError when none reaches the ratio.
+    Returns the chosen result (written to ``out``) and every candidate's figures.
+    """
+    cands = candidates or candidate_settings(base or CompressionSettings())
+    tried: list[dict[str, Any]] = []
+    best: tuple[float, CompressionSettings] | None = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, s in enumerate(cands):
+            r = compress_lightfield(lf, Path(tmp) / f"c{i}.lfz", s, scheduler, progress)
+            p = r.psnr_db
+            tried.append({"settings": s.to_dict(), "ratio": r.ratio, "psnr_db": p})
+            if r.ratio >= target_ratio and (best is None or p > best[0]):
+                best = (p, s)
+    if best is None:
+        top = max(t["ratio"] for t in tried)
+        raise ValueError(f"no mode reaches {target_ratio}:1 (the smallest file gave {top:.1f}:1)")
+    return compress_lightfield(lf, out, best[1], scheduler, progress), tried

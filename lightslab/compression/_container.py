@@ -1,0 +1,294 @@
+"""The ``.lfz`` container: one file, every section checksummed.
+
+Layout (little-endian)::
+
+    magic   b"LFZ\\x1a"                4 bytes
+    version u16                         CONTAINER_VERSION
+    flags   u16                         0
+    hlen    u32                         header length
+    hcrc    u32                         crc32 of the header bytes
+    header  hlen bytes                  UTF-8 JSON, see :class:`Header`
+    sections, in the header's order, each:
+        clen u64  (compressed length)   rlen u64 (raw length)
+        ccrc u32  (crc32 of the stored bytes)  rcrc u32 (crc32 of the raw bytes)
+        payload  clen bytes             entropy-coded (zstd or gzip) raw bytes
+    trailer b"LFZE" + u64 total file length
+
+Sections: per stage its codebook (``(K, n, 3)`` int16, then entropy-coded), then per stage
+and slab the index array (uint8 when K <= 256, else uint16, little-endian; the paper's
+padding of log2 K bits to whole bytes), optionally as byte planes (all high bytes first).
+Loading is the paper's stage 1 (entropy decoding); anything truncated, bit-flipped or
+inconsistent raises :class:`LfzError` naming the file and section.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import struct
+import zlib
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import zstandard
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from lightslab.lightfield import LightSlab
+from lightslab.lightfield._vq import VQSource, VQStage, tiled_grid_shape
+
+MAGIC = b"LFZ\x1a"
+TRAILER = b"LFZE"
+CONTAINER_VERSION = 1
+_PRE = struct.Struct("<4sHHII")
+_SEC = struct.Struct("<QQII")
+_END = struct.Struct("<4sQ")
+MAX_HEADER = 64 << 20
+
+
+class LfzError(ValueError):
+    """A ``.lfz`` file that cannot be read safely (corrupt, truncated, unsupported)."""
+
+
+class StageHeader(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    tile: list[int] = Field(min_length=4, max_length=4)
+    n_codewords: int = Field(ge=1, le=65536)
+    index_bytes: Literal[1, 2]
+    byte_planes: bool
+    codebook_dtype: Literal["u1", "<i2"]
+    index_order: list[int] = Field(min_length=4, max_length=4)
+    shift_row: list[list[int]]
+    shift_col: list[list[int]]
+
+
+class Header(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    format: Literal["lightslab-lfz"]
+    version: int
+    entropy: Literal["zstd", "gzip"]
+    slabs: list[dict[str, Any]] = Field(min_length=1)
+    background_rgb: list[int] = Field(min_length=3, max_length=3)
+    stages: list[StageHeader] = Field(min_length=1, max_length=8)
+    settings: dict[str, Any]
+    metadata: dict[str, Any]
+    stats: dict[str, Any] = Field(default_factory=dict)
+
+
+def index_bytes(n_codewords: int) -> int:
+    """Bytes per index: ``ceil(log2 K / 8)``, at least 1 (the paper pads 14 bits to 2)."""
+    bits = max(1, int(np.ceil(np.log2(max(2, n_codewords)))))
+    return (bits + 7) // 8
+
+
+def _compress(raw: bytes, entropy: str, level: int) -> bytes:
+    if entropy == "zstd":
+        return zstandard.ZstdCompressor(level=level).compress(raw)
+    return gzip.compress(raw, compresslevel=min(9, max(1, level)), mtime=0)
+
+
+def _decompress(data: bytes, entropy: str, rlen: int) -> bytes:
+    if entropy == "zstd":
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=rlen)
+    return gzip.decompress(data)
+
+
+def _index_raw(idx: NDArray[Any], nbytes: int, planes: bool) -> bytes:
+    a = np.ascontiguousarray(idx, dtype="<u2" if nbytes == 2 else "u1").ravel()
+    if nbytes == 2 and planes:
+        b = a.view(np.uint8).reshape(-1, 2)
+        return b[:, 1].tobytes() + b[:, 0].tobytes()
+    return a.tobytes()
+
+
+def _index_from_raw(raw: bytes, nbytes: int, planes: bool, shape: tuple[int, ...]) -> Any:
+    n = int(np.prod(shape))
+    if nbytes == 1:
+        return np.frombuffer(raw, np.uint8).astype(np.uint16).reshape(shape)
+    if planes:
+        b = np.frombuffer(raw, np.uint8)
+        hi, lo = b[:n].astype(np.uint16), b[n:].astype(np.uint16)
+        return ((hi << 8) | lo).reshape(shape)
+    return np.frombuffer(raw, "<u2").astype(np.uint16).reshape(shape)
+
+
+def _codebook_raw(cb: NDArray[Any], dtype: str) -> bytes:
+    if dtype == "u1":
+        return np.ascontiguousarray(cb, dtype=np.uint8).tobytes()
+    a = np.ascontiguousarray(cb, dtype="<i2").ravel().view(np.uint8).reshape(-1, 2)
+    return a[:, 1].tobytes() + a[:, 0].tobytes()  # byte planes: high bytes are near-constant
+
+
+def _codebook_from_raw(raw: bytes, dtype: str, n: int) -> NDArray[np.int16]:
+    if dtype == "u1":
+        return np.frombuffer(raw, np.uint8).astype(np.int16).reshape(-1, n, 3)
+    b = np.frombuffer(raw, np.uint8)
+    half = b.size // 2
+    v = (b[:half].astype(np.uint16) << 8) | b[half:].astype(np.uint16)
+    return v.view(np.int16).reshape(-1, n, 3).copy()
+
+
+def save_lfz(source: VQSource, path: str | Path, settings: dict[str, Any],
+             entropy: str = "zstd", level: int = 19, byte_planes: bool = False,
+             index_order: tuple[int, int, int, int] = (0, 1, 2, 3),
+             stats: dict[str, Any] | None = None) -> int:
+    """Write ``source`` as one ``.lfz`` file; returns its size in bytes.
+
+    ``index_order``: the order in which the index grid's axes ``(v, u, t, s)`` are stored
+    (outermost first); ``(2, 0, 3, 1)`` (tile row, v, tile column, u) puts the tiles that
+    see the same scene point from neighbouring views next to each other, which the entropy
+    coder exploits. The loaded arrays are the same whatever the order.
+    """
+    if sorted(index_order) != [0, 1, 2, 3]:
+        raise ValueError(f"index_order {index_order} is not a permutation of (0, 1, 2, 3)")
+    stages = []
+    sections: list[bytes] = []
+    for j, st in enumerate(source.stages):
+        nb = index_bytes(st.n_codewords)
+        small = bool(st.codebook.min(initial=0) >= 0 and st.codebook.max(initial=0) <= 255)
+        stages.append(StageHeader(
+            tile=list(st.tile), n_codewords=st.n_codewords, index_bytes=nb,  # type: ignore[arg-type]
+            byte_planes=byte_planes and nb == 2,
+            codebook_dtype="u1" if small else "<i2", index_order=list(index_order),
+            shift_row=[source.shifts(j, k)[0].tolist() for k in range(len(source.slabs))],
+            shift_col=[source.shifts(j, k)[1].tolist() for k in range(len(source.slabs))],
+        ))
+        sections.append(_codebook_raw(st.codebook, stages[-1].codebook_dtype))
+    for j, st in enumerate(source.stages):
+        for k in range(len(source.slabs)):
+            sections.append(_index_raw(np.transpose(st.indices[k], index_order),
+                                       stages[j].index_bytes, stages[j].byte_planes))
+    header = Header(
+        format="lightslab-lfz", version=CONTAINER_VERSION, entropy=entropy,  # type: ignore[arg-type]
+        slabs=[s.to_dict() for s in source.slabs],
+        background_rgb=[int(c) for c in source.background_rgb],
+        stages=stages, settings=settings, metadata=dict(source.metadata),
+        stats=dict(stats or {}),
+    )
+    hbytes = header.model_dump_json().encode()
+    out = bytearray(_PRE.pack(MAGIC, CONTAINER_VERSION, 0, len(hbytes), zlib.crc32(hbytes)))
+    out += hbytes
+    for raw in sections:
+        comp = _compress(raw, entropy, level)
+        out += _SEC.pack(len(comp), len(raw), zlib.crc32(comp), zlib.crc32(raw))
+        out += comp
+    out += _END.pack(TRAILER, len(out) + _END.size)
+    Path(path).write_bytes(bytes(out))
+    return len(out)
+
+
+def parse_header(data: bytes, name: str = "<bytes>") -> tuple[Header, int]:
+    """Validate the preamble and header; returns the header and the offset after it."""
+    if len(data) < _PRE.size:
+        raise LfzError(f"{name}: truncated: {len(data)} bytes, not a .lfz file")
+    magic, version, flags, hlen, hcrc = _PRE.unpack_from(data, 0)
+    if magic != MAGIC:
+        raise LfzError(f"{name}: not a .lfz file (bad magic {magic!r})")
+    if flags != 0:
+        raise LfzError(f"{name}: unknown flags {flags:#x} (file corrupt or newer)")
+    if version != CONTAINER_VERSION:
+        raise LfzError(f"{name}: .lfz version {version} unsupported (this reads {CONTAINER_VERSION})")
+    if hlen > MAX_HEADER or _PRE.size + hlen > len(data):
+        raise LfzError(f"{name}: truncated header ({hlen} bytes declared)")
+    hbytes = data[_PRE.size : _PRE.size + hlen]
+    if zlib.crc32(hbytes) != hcrc:
+        raise LfzError(f"{name}: header checksum mismatch (file corrupt)")
+    try:
+        header = Header.model_validate(json.loads(hbytes.decode("utf-8")))
+    except (ValueError, ValidationError) as exc:  # JSON, UTF-8 and schema errors
+        raise LfzError(f"{name}: invalid header: {str(exc).splitlines()[0]}") from exc
+    if header.version != version:
+        raise LfzError(f"{name}: header version {header.version} != preamble {version}")
+    for j, st in enumerate(header.stages):
+        if min(st.tile) < 1 or int(np.prod(st.tile)) > 65535:
+            raise LfzError(f"{name}: stage {j}: invalid tile {st.tile}")
+        if st.index_bytes != index_bytes(st.n_codewords):
+            raise LfzError(f"{name}: stage {j}: {st.index_bytes}-byte indices for "
+                           f"{st.n_codewords} codewords")
+        if sorted(st.index_order) != [0, 1, 2, 3]:
+            raise LfzError(f"{name}: stage {j}: index_order {st.index_order} invalid")
+        if len(st.shift_row) != len(header.slabs) or len(st.shift_col) != len(header.slabs):
+            raise LfzError(f"{name}: stage {j}: shift tables for the wrong number of slabs")
+    return header, _PRE.size + hlen
+
+
+def _slabs(header: Header, name: str) -> list[LightSlab]:
+    out = []
+    for k, d in enumerate(header.slabs):
+        try:
+            out.append(LightSlab.from_dict(d))
+        except (ValueError, KeyError, TypeError, IndexError) as exc:
+            raise LfzError(f"{name}: slab {k} geometry invalid: {exc}") from exc
+    return out
+
+
+def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
+    """Load (entropy-decode) a ``.lfz`` file into a :class:`VQSource` ready for rendering."""
+    p = Path(path)
+    name = str(p)
+    data = p.read_bytes()
+    header, pos = parse_header(data, name)
+    if len(data) < pos + _END.size:
+        raise LfzError(f"{name}: truncated (no sections)")
+    tag, total = _END.unpack_from(data, len(data) - _END.size)
+    if tag != TRAILER or total != len(data):
+        raise LfzError(f"{name}: truncated or extended (trailer says {total} bytes, "
+                       f"file has {len(data)})")
+    slabs = _slabs(header, name)
+    end = len(data) - _END.size
+
+    def section(label: str, want: int) -> bytes:
+        nonlocal pos
+        if pos + _SEC.size > end:
+            raise LfzError(f"{name}: truncated in section {label}")
+        clen, rlen, ccrc, rcrc = _SEC.unpack_from(data, pos)
+        pos += _SEC.size
+        if rlen != want or pos + clen > end:
+            raise LfzError(f"{name}: section {label} has {rlen} raw bytes, expected {want}"
+                           if rlen != want else f"{name}: truncated in section {label}")
+        comp = data[pos : pos + clen]
+        pos += clen
+        if zlib.crc32(comp) != ccrc:
+            raise LfzError(f"{name}: checksum mismatch in section {label} (file corrupt)")
+        try:
+            raw = _decompress(comp, header.entropy, rlen)
+        except Exception as exc:  # any decoder failure on checksummed data is corruption
+            raise LfzError(f"{name}: section {label} does not decode: {exc}") from exc
+        if len(raw) != rlen or zlib.crc32(raw) != rcrc:
+            raise LfzError(f"{name}: decoded section {label} fails its checksum")
+        return raw
+
+    codebooks = []
+    for j, st in enumerate(header.stages):
+        n = int(np.prod(st.tile))
+        isz = 1 if st.codebook_dtype == "u1" else 2
+        raw = section(f"codebook {j}", st.n_codewords * n * 3 * isz)
+        codebooks.append(_codebook_from_raw(raw, st.codebook_dtype, n))
+    stages = []
+    for j, st in enumerate(header.stages):
+        tile = (st.tile[0], st.tile[1], st.tile[2], st.tile[3])
+        idx, srs, scs = [], [], []
+        for k, slab in enumerate(slabs):
+            sr = np.asarray(st.shift_row[k], np.int64)
+            sc = np.asarray(st.shift_col[k], np.int64)
+            if sr.shape != (slab.shape[0],) or sc.shape != (slab.shape[1],) or (
+                sr.size and sr.min() < 0) or (sc.size and sc.min() < 0):
+                raise LfzError(f"{name}: stage {j} slab {k}: invalid shift tables")
+            grid = tiled_grid_shape(slab.shape, tile, sr, sc)
+            raw = section(f"indices {j}/{k}", int(np.prod(grid)) * st.index_bytes)
+            order = st.index_order
+            a = _index_from_raw(raw, st.index_bytes, st.byte_planes,
+                                tuple(grid[i] for i in order))
+            a = np.ascontiguousarray(np.transpose(a, np.argsort(order)))
+            if a.size and int(a.max()) >= st.n_codewords:
+                raise LfzError(f"{name}: stage {j} slab {k}: index beyond the codebook")
+            idx.append(a)
+            srs.append(sr)
+            scs.append(sc)
+        stages.append(VQStage(tile, codebooks[j], idx, srs, scs))
+    if pos != end:
+        raise LfzError(f"{name}: {end - pos} unexpected bytes after the last section")
+    bg = header.background_rgb
+    source = VQSource(slabs, stages, (bg[0], bg[1], bg[2]), dict(header.metadata))
+    return source, header

@@ -1,0 +1,96 @@
+"""Compression settings and the named modes.
+
+Modes
+-----
+* ``paper``: Levoy & Hanrahan's pipeline exactly: one VQ stage on RGB tiles (default
+  2x2x2x2, 48-d), codebook trained by k-means on a random ``train_fraction`` of the tiles,
+  fixed-size indices padded to whole bytes, gzip/zstd over the raw little-endian index
+  array and the codebook.
+* ``ordered``: as ``paper``, plus a codebook ordered along its first principal axis (so
+  neighbouring tiles get numerically close indices) and indices stored as byte planes
+  (all high bytes, then all low bytes) before the entropy coder. Decodes identically to
+  the same codebook unordered; only the file shrinks.
+* ``ycc``: ``ordered`` with the codebook trained on a luma/chroma (BT.601 YCbCr) form of
+  each tile with chroma averaged over 2 x 2 st samples, weighted to approximate RGB MSE;
+  codewords are converted back to RGB per sample before storage, so a fetch is unchanged.
+* ``residual``: two-stage residual VQ (``codebook`` then ``codebook2`` on what stage 1
+  left), ordered codebooks and byte planes. A fetch reads two indices and two codewords.
+
+Every mode may add ``shear`` (``"auto"`` or a disparity in st pixels per uv step): tiles
+sheared along a focal plane (see :mod:`lightslab.lightfield._vq`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Literal
+
+from lightslab.lightfield._vq import Tile
+
+Mode = Literal["paper", "ordered", "ycc", "residual"]
+MODES: tuple[str, ...] = ("paper", "ordered", "ycc", "residual")
+Entropy = Literal["zstd", "gzip"]
+
+
+@dataclass(frozen=True)
+class CompressionSettings:
+    """Everything that determines a ``.lfz`` file (same settings + data -> same bytes).
+
+    ``tile`` is ``(V, U, T, S)`` samples along ``(iv, iu, row, col)``; ``codebook`` the number
+    of codewords (1..65,536) of the first stage, ``codebook2`` of the residual stage.
+    ``train_fraction`` of the tiles (at least ``4 * codebook`` tiles, or all of them) are
+    drawn with ``seed`` to train k-means for ``niter`` iterations. ``search``: nearest
+    codeword search when encoding (see :func:`~._vqcodec.nearest`); ``chunk_tiles``: tiles
+    per encoding task. ``shear`` is ``None``
+    (paper), ``"auto"`` (estimated per slab) or a disparity in st pixels per uv step.
+    """
+
+    mode: Mode = "paper"
+    tile: Tile = (2, 2, 2, 2)
+    codebook: int = 16384
+    codebook2: int = 256
+    train_fraction: float = 0.05
+    entropy: Entropy = "zstd"
+    level: int = 19
+    niter: int = 10
+    seed: int = 0
+    shear: str | float | None = None
+    chunk_tiles: int = 1 << 16
+    search: Literal["auto", "exact", "ivf"] = "auto"
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; choose one of {', '.join(MODES)}")
+        if self.entropy not in ("zstd", "gzip"):
+            raise ValueError(f"unknown entropy coder {self.entropy!r}; use zstd or gzip")
+        for name, k in (("codebook", self.codebook), ("codebook2", self.codebook2)):
+            if not 1 <= int(k) <= 65536:
+                raise ValueError(f"{name} must hold 1..65536 codewords, got {k}")
+        if not 0.0 < self.train_fraction <= 1.0:
+            raise ValueError(f"train_fraction must lie in (0, 1], got {self.train_fraction}")
+        if len(self.tile) != 4 or min(self.tile) < 1:
+            raise ValueError(f"tile must be four sizes >= 1, got {self.tile}")
+        if isinstance(self.shear, str) and self.shear != "auto":
+            raise ValueError(f"shear must be None, 'auto' or a number, got {self.shear!r}")
+
+    @property
+    def stage_codebooks(self) -> tuple[int, ...]:
+        return (self.codebook, self.codebook2) if self.mode == "residual" else (self.codebook,)
+
+    @property
+    def ordered(self) -> bool:
+        return self.mode != "paper"
+
+    def with_(self, **kw: Any) -> CompressionSettings:
+        return replace(self, **kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["tile"] = list(self.tile)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CompressionSettings:
+        d = dict(d)
+        d["tile"] = tuple(int(x) for x in d["tile"])
+        return cls(**d)

@@ -1,0 +1,306 @@
+"""Vector-quantised light fields: the paper's stage-2 dequantisation (section 4.3) as a
+:class:`~lightslab.lightfield._source.SampleSource`.
+
+Data model
+----------
+A :class:`VQSource` holds one or more *stages*. Each stage partitions every slab into
+tiles of ``tile = (V, U, T, S)`` samples (along ``iv``, ``iu``, st ``row``, st ``col``)
+and keeps one codebook index per tile. Stage ``j``'s codebook holds, for every codeword
+and every sample position inside the tile, the decoded RGB value in *sample space*
+(``(K, V*U*T*S, 3)`` integers; any colour transform or chroma subsampling used in training
+is already undone, so a fetch never converts colour). A sample's value is the sum over
+stages of the addressed codeword samples, clamped to 0..255 (one stage: the paper's VQ;
+several: residual multi-stage VQ).
+
+Tile addressing, per slab and stage (the paper's "two subscripting calculations")
+-----------------------------------------------------------------------------------
+Sample ``(iv, iu, row, col)`` sits at ``(iv, iu, row + shift_row[iv], col + shift_col[iu])``
+in the stage's *tiled grid*: the st image of uv sample ``(iv, iu)`` is shifted by an
+integer number of st pixels (``shift_* >= 0``; zero everywhere for unsheared tiles, the
+paper's case; non-zero shifts shear tiles along a focal plane so a tile follows a scene
+point across views). The tiled grid is padded (edge replication) to whole tiles and split
+into a ``(NVt, NUt, NTt, NSt)`` grid of tiles stored row-major. Tile coordinates and the
+offset inside the tile come from precomputed per-axis tables (no divisions): each table
+entry is ``(tile_contribution << 16) | offset_contribution``; the four entries of a sample
+add up to ``(tile_index << 16) | offset`` where ``offset`` indexes the tile's samples in
+``(V, U, T, S)`` row-major order. Tiles therefore hold at most 65,535 samples.
+
+Numba layout (``numba_src``)
+----------------------------
+* one stage: ``(idx, cb, tab, meta)`` with ``cb`` the packed RGB codebook, uint32
+  ``r | g << 8 | b << 16`` flattened ``(K * n)``, so a fetch is table lookups plus two loads
+  (index, then codeword sample);
+* several stages: ``cb`` is int64 with 16-bit lanes ``(r + 1024) | (g + 1024) << 16 |
+  (b + 1024) << 32`` per stage; lanes are added over stages, then unbiased and clamped.
+
+``meta[j * n_slabs + k] = (idx_offset, tab_v, tab_u, tab_t, tab_s, shift_v, shift_u,
+cb_offset, n)`` (int64; offsets into ``idx``, ``tab`` and ``cb``; ``n`` samples per tile).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
+
+from ._lightfield import LightField
+from ._quad import GeometryError
+from ._slab import LightSlab
+from ._source import unpack_rgb
+
+Tile = tuple[int, int, int, int]
+LANE_BIAS = 1024
+MAX_TILE_SAMPLES = 65535
+
+
+@dataclass(frozen=True)
+class VQStage:
+    """One quantisation stage.
+
+    ``codebook``: ``(K, V*U*T*S, 3)`` int16 decoded values per codeword and tile sample
+    (``(V, U, T, S)`` row-major); the first stage's values lie in 0..255, later stages'
+    (residuals) in -255..255. ``indices[k]``: slab ``k``'s ``(NVt, NUt, NTt, NSt)`` codeword
+    indices. ``shift_row[k]`` (NV,) / ``shift_col[k]`` (NU,): non-negative st shifts of
+    each view in the tiled grid (see the module docstring).
+    """
+
+    tile: Tile
+    codebook: NDArray[np.int16]
+    indices: list[NDArray[np.integer]]
+    shift_row: list[NDArray[np.int64]] = field(default_factory=list)
+    shift_col: list[NDArray[np.int64]] = field(default_factory=list)
+
+    @property
+    def n_codewords(self) -> int:
+        return int(self.codebook.shape[0])
+
+    @property
+    def tile_samples(self) -> int:
+        V, U, T, S = self.tile
+        return V * U * T * S
+
+
+def tiled_grid_shape(
+    slab_shape: tuple[int, int, int, int],
+    tile: Tile,
+    shift_row: NDArray[np.int64],
+    shift_col: NDArray[np.int64],
+) -> tuple[int, int, int, int]:
+    """``(NVt, NUt, NTt, NSt)``: tiles per axis of the padded, sheared grid of one slab."""
+    nv, nu, nt, ns = slab_shape
+    V, U, T, S = tile
+    rows = nt + int(shift_row.max(initial=0))
+    cols = ns + int(shift_col.max(initial=0))
+    return (-(-nv // V), -(-nu // U), -(-rows // T), -(-cols // S))
+
+
+def _axis_table(n: int, size: int, stride_tiles: int, stride_off: int) -> NDArray[np.int64]:
+    i = np.arange(n, dtype=np.int64)
+    return ((i // size) * stride_tiles << 16) | ((i % size) * stride_off)
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vq(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    """One-stage VQ sample: table subscripting -> tile index -> codeword sample."""
+    idx, cb, tab, meta = src
+    m = meta[k]
+    a = (
+        tab[m[1] + iv]
+        + tab[m[2] + iu]
+        + tab[m[3] + row + tab[m[5] + iv]]
+        + tab[m[4] + col + tab[m[6] + iu]]
+    )
+    code = np.int64(idx[m[0] + (a >> 16)])
+    return cb[m[7] + code * m[8] + (a & 0xFFFF)]
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vq_multi(
+    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
+) -> np.uint32:
+    """Residual multi-stage VQ sample: sum of each stage's codeword sample, clamped."""
+    idx, cb, tab, meta, n_slabs = src
+    acc = np.int64(0)
+    for j in range(meta.shape[0] // n_slabs[0]):
+        m = meta[j * n_slabs[0] + k]
+        a = (
+            tab[m[1] + iv]
+            + tab[m[2] + iu]
+            + tab[m[3] + row + tab[m[5] + iv]]
+            + tab[m[4] + col + tab[m[6] + iu]]
+        )
+        code = np.int64(idx[m[0] + (a >> 16)])
+        acc += cb[m[7] + code * m[8] + (a & 0xFFFF)]
+    n = meta.shape[0] // n_slabs[0]
+    bias = n * 1024
+    r = (acc & 0xFFFF) - bias
+    g = ((acc >> 16) & 0xFFFF) - bias
+    b = ((acc >> 32) & 0xFFFF) - bias
+    r = min(max(r, 0), 255)
+    g = min(max(g, 0), 255)
+    b = min(max(b, 0), 255)
+    return np.uint32(r | (g << 8) | (b << 16))
+
+
+@nb.njit(parallel=True, cache=True)
+def _decode_slab(fetch: Any, src: Any, k: int, nv: int, nu: int, nt: int, ns: int) -> Any:
+    out = np.empty((nv, nu, nt, ns), dtype=np.uint32)
+    for i in nb.prange(nv * nu):
+        iv = i // nu
+        iu = i % nu
+        for r in range(nt):
+            for c in range(ns):
+                out[iv, iu, r, c] = fetch(src, k, iv, iu, r, c)
+    return out
+
+
+@nb.njit(parallel=True, cache=True)
+def fetch_many(fetch: Any, src: Any, kvurc: Any) -> Any:
+    """Fetch samples at ``kvurc`` (N, 5) int64 ``(k, iv, iu, row, col)`` -> (N,) uint32."""
+    n = kvurc.shape[0]
+    out = np.empty(n, dtype=np.uint32)
+    for i in nb.prange(n):
+        out[i] = fetch(src, kvurc[i, 0], kvurc[i, 1], kvurc[i, 2], kvurc[i, 3], kvurc[i, 4])
+    return out
+
+
+@dataclass(frozen=True)
+class VQSource:
+    """A vector-quantised light field read directly by the renderer (O(1) per sample).
+
+    ``slabs``/``background_rgb`` as in :class:`LightField`; ``stages`` as described in the
+    module docstring; ``metadata`` is carried along (JSON-serialisable).
+    """
+
+    slabs: list[LightSlab]
+    stages: list[VQStage]
+    background_rgb: tuple[int, int, int] = (0, 0, 0)
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.stages:
+            raise GeometryError("a VQ light field needs at least one stage")
+        for j, st in enumerate(self.stages):
+            if st.tile_samples > MAX_TILE_SAMPLES or min(st.tile) < 1:
+                raise GeometryError(f"stage {j}: tile {st.tile} must hold 1..65535 samples")
+            if len(st.indices) != len(self.slabs):
+                raise GeometryError(
+                    f"stage {j}: {len(st.indices)} index arrays for {len(self.slabs)} slabs"
+                )
+            if st.codebook.ndim != 3 or st.codebook.shape[1:] != (st.tile_samples, 3):
+                raise GeometryError(
+                    f"stage {j}: codebook shape {st.codebook.shape} does not match tile "
+                    f"{st.tile} ((K, {st.tile_samples}, 3) expected)"
+                )
+            for k, slab in enumerate(self.slabs):
+                sr, sc = self.shifts(j, k)
+                want = tiled_grid_shape(slab.shape, st.tile, sr, sc)
+                if tuple(st.indices[k].shape) != want:
+                    raise GeometryError(
+                        f"stage {j}, {slab.name}: index array {st.indices[k].shape}, "
+                        f"expected {want}"
+                    )
+                if sr.shape != (slab.shape[0],) or sc.shape != (slab.shape[1],):
+                    raise GeometryError(f"stage {j}, {slab.name}: shift tables mis-sized")
+                if sr.size and sr.min() < 0 or sc.size and sc.min() < 0:
+                    raise GeometryError(f"stage {j}, {slab.name}: shifts must be >= 0")
+
+    def shifts(self, j: int, k: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        st = self.stages[j]
+        nv, nu = self.slabs[k].shape[:2]
+        sr = st.shift_row[k] if st.shift_row else np.zeros(nv, np.int64)
+        sc = st.shift_col[k] if st.shift_col else np.zeros(nu, np.int64)
+        return np.asarray(sr, np.int64), np.asarray(sc, np.int64)
+
+    @property
+    def n_samples(self) -> int:
+        return int(sum(np.prod(s.shape) for s in self.slabs))
+
+    # -- numba form ----------------------------------------------------------------------
+    @cached_property
+    def _numba(self) -> tuple[Any, tuple[Any, ...]]:
+        n_slabs = len(self.slabs)
+        kmax = max(st.n_codewords for st in self.stages)
+        idx_dtype = np.uint16 if kmax <= 65536 else np.uint32
+        idx_parts: list[NDArray[Any]] = []
+        tab_parts: list[NDArray[np.int64]] = []
+        cb_parts: list[NDArray[Any]] = []
+        meta = np.zeros((len(self.stages) * n_slabs, 9), dtype=np.int64)
+        idx_off = tab_off = cb_off = 0
+        single = len(self.stages) == 1
+        for j, st in enumerate(self.stages):
+            V, U, T, S = st.tile
+            cbv = st.codebook.astype(np.int64)
+            if single:
+                c = np.clip(cbv, 0, 255)
+                packed = (c[..., 0] | (c[..., 1] << 8) | (c[..., 2] << 16)).astype(np.uint32)
+            else:
+                c = np.clip(cbv, -LANE_BIAS + 1, LANE_BIAS - 1) + LANE_BIAS
+                packed = c[..., 0] | (c[..., 1] << 16) | (c[..., 2] << 32)
+            cb_parts.append(packed.reshape(-1))
+            for k, slab in enumerate(self.slabs):
+                nv, nu, nt, ns = slab.shape
+                sr, sc = self.shifts(j, k)
+                NVt, NUt, NTt, NSt = tiled_grid_shape(slab.shape, st.tile, sr, sc)
+                tabs = [
+                    _axis_table(nv, V, NUt * NTt * NSt, U * T * S),
+                    _axis_table(nu, U, NTt * NSt, T * S),
+                    _axis_table(NTt * T, T, NSt, S),
+                    _axis_table(NSt * S, S, 1, 1),
+                    sr,
+                    sc,
+                ]
+                row = [idx_off]
+                for t in tabs:
+                    row.append(tab_off)
+                    tab_parts.append(t)
+                    tab_off += t.size
+                row += [cb_off, st.tile_samples]
+                meta[j * n_slabs + k] = row
+                idx_parts.append(np.ascontiguousarray(st.indices[k], dtype=idx_dtype).ravel())
+                idx_off += idx_parts[-1].size
+            cb_off += cb_parts[-1].size
+        idx = np.concatenate(idx_parts)
+        tab = np.concatenate(tab_parts).astype(np.int64)
+        cb = np.concatenate(cb_parts)
+        if single:
+            return fetch_vq, (idx, cb.astype(np.uint32), tab, meta)
+        return fetch_vq_multi, (idx, cb.astype(np.int64), tab, meta,
+                                np.array([n_slabs], np.int64))
+
+    @property
+    def numba_fetch(self) -> Any:
+        return self._numba[0]
+
+    @property
+    def numba_src(self) -> tuple[Any, ...]:
+        return self._numba[1]
+
+    # -- full decode ---------------------------------------------------------------------
+    def decode_slab_packed(self, k: int) -> NDArray[np.uint32]:
+        """Slab ``k`` fully dequantised, packed RGB ``(NV, NU, NT, NS)`` uint32 (uses the
+        same ``fetch`` as the renderer, so both always agree)."""
+        nv, nu, nt, ns = self.slabs[k].shape
+        return _decode_slab(self.numba_fetch, self.numba_src, k, nv, nu, nt, ns)
+
+    def decode_slab(self, k: int) -> NDArray[np.uint8]:
+        """Slab ``k`` fully dequantised, ``(NV, NU, NT, NS, 3)`` uint8 RGB."""
+        return unpack_rgb(self.decode_slab_packed(k))
+
+    def to_lightfield(self) -> LightField:
+        """Full decompression into an in-memory :class:`LightField`."""
+        return LightField(
+            list(self.slabs),
+            [self.decode_slab(k) for k in range(len(self.slabs))],
+            metadata=dict(self.metadata),
+            background_rgb=self.background_rgb,
+        )
+
+    def fetch_many(self, kvurc: NDArray[np.int64]) -> NDArray[np.uint32]:
+        """Random access: packed RGB of samples ``kvurc`` (N, 5) ``(k, iv, iu, row, col)``."""
+        return fetch_many(self.numba_fetch, self.numba_src, np.ascontiguousarray(kvurc,
+                                                                                  np.int64))

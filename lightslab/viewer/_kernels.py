@@ -1,0 +1,450 @@
+"""Compiled resampling kernels (paper section 5, step 2), parallel over image rows.
+
+Every kernel takes a sample source's ``fetch(src, k, iv, iu, row, col) -> uint32`` (see
+``lightslab.lightfield._source``), so raw and vector-quantised slabs share one code path,
+specialised and inlined per source kind by numba.
+
+Interpolation, in continuous sample indices (``fu, fv`` on the uv grid, ``fc, fr`` the st
+column and row; integers are sample centres):
+
+* mode 0, ``nearest``: the nearest uv sample and the nearest st sample;
+* mode 1, ``uv``: bilinear over the 2 x 2 nearest uv samples, nearest in st;
+* mode 2, ``uvst``: quadrilinear over 2 x 2 uv x 2 x 2 st samples.
+
+Indices are clamped to the grid, so a ray at the very edge of a quadrilateral reads the
+edge samples. ``disparity`` ``D`` moves the focal plane: the st position read from uv
+sample ``(iu, iv)`` is shifted by ``D * (sigma_col * (iu - fu), sigma_row * (iv - fv))``
+st pixels. ``aperture`` ``N > 1`` averages ``N x N`` lookups at uv offsets one grid step
+apart (the synthetic aperture of section 3.2); offsets that leave the grid are dropped.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+# Layout of the per-slab parameter rows (float64), filled by ``_params.slab_params``.
+P_AUV, P_AST, P_G, P_AST_SIGN, P_CULLED = 0, 9, 18, 21, 22
+P_UVAFF, P_STAFF, P_EUV, P_EST, P_SIGMA, P_N = 23, 27, 31, 43, 55, 57
+P_WIDTH = 64
+
+EDGE_EPS = 1e-9
+
+
+@nb.njit(inline="always", cache=True)
+def _clampi(i: int, n: int) -> int:
+    if i < 0:
+        return 0
+    if i >= n:
+        return n - 1
+    return i
+
+
+@nb.njit(cache=True)
+def _acc(p: np.uint32, w: float, acc: np.ndarray) -> None:
+    acc[0] += w * np.float32(p & np.uint32(0xFF))
+    acc[1] += w * np.float32((p >> np.uint32(8)) & np.uint32(0xFF))
+    acc[2] += w * np.float32((p >> np.uint32(16)) & np.uint32(0xFF))
+
+
+@nb.njit(cache=True)
+def _interp(
+    fetch: Any,
+    src: Any,
+    k: int,
+    fu: float,
+    fv: float,
+    fc: float,
+    fr: float,
+    nu: int,
+    nv: int,
+    ns: int,
+    nt: int,
+    mode: int,
+    dc: float,
+    dr: float,
+    weight: float,
+    acc: np.ndarray,
+) -> None:
+    """Add ``weight`` times the interpolated sample at (fu, fv, fc, fr) into ``acc``."""
+    if mode == 0:
+        iu = _clampi(int(math.floor(fu + 0.5)), nu)
+        iv = _clampi(int(math.floor(fv + 0.5)), nv)
+        c = _clampi(int(math.floor(fc + dc * (iu - fu) + 0.5)), ns)
+        r = _clampi(int(math.floor(fr + dr * (iv - fv) + 0.5)), nt)
+        _acc(fetch(src, k, iv, iu, r, c), weight, acc)
+        return
+    u0 = math.floor(fu)
+    v0 = math.floor(fv)
+    wu = fu - u0
+    wv = fv - v0
+    for jv in range(2):
+        iv_raw = int(v0) + jv
+        iv = _clampi(iv_raw, nv)
+        wy = wv if jv == 1 else 1.0 - wv
+        for ju in range(2):
+            iu_raw = int(u0) + ju
+            iu = _clampi(iu_raw, nu)
+            wx = wu if ju == 1 else 1.0 - wu
+            w_uv = weight * wx * wy
+            if w_uv == 0.0:
+                continue
+            sc = fc + dc * (iu_raw - fu)
+            sr = fr + dr * (iv_raw - fv)
+            if mode == 1:
+                c = _clampi(int(math.floor(sc + 0.5)), ns)
+                r = _clampi(int(math.floor(sr + 0.5)), nt)
+                _acc(fetch(src, k, iv, iu, r, c), w_uv, acc)
+            else:
+                c0f = math.floor(sc)
+                r0f = math.floor(sr)
+                ws = sc - c0f
+                wt = sr - r0f
+                c0 = _clampi(int(c0f), ns)
+                c1 = _clampi(int(c0f) + 1, ns)
+                r0 = _clampi(int(r0f), nt)
+                r1 = _clampi(int(r0f) + 1, nt)
+                _acc(fetch(src, k, iv, iu, r0, c0), w_uv * (1.0 - ws) * (1.0 - wt), acc)
+                _acc(fetch(src, k, iv, iu, r0, c1), w_uv * ws * (1.0 - wt), acc)
+                _acc(fetch(src, k, iv, iu, r1, c0), w_uv * (1.0 - ws) * wt, acc)
+                _acc(fetch(src, k, iv, iu, r1, c1), w_uv * ws * wt, acc)
+
+
+@nb.njit(cache=True)
+def _sample(
+    fetch: Any,
+    src: Any,
+    P: np.ndarray,
+    k: int,
+    fu: float,
+    fv: float,
+    fc: float,
+    fr: float,
+    mode: int,
+    disparity: float,
+    aperture: int,
+    acc: np.ndarray,
+) -> None:
+    nu = int(P[k, P_N])
+    nv = int(P[k, P_N + 1])
+    ns = int(P[k, P_N + 2])
+    nt = int(P[k, P_N + 3])
+    dc = disparity * P[k, P_SIGMA]
+    dr = disparity * P[k, P_SIGMA + 1]
+    acc[0] = 0.0
+    acc[1] = 0.0
+    acc[2] = 0.0
+    if aperture <= 1:
+        _interp(fetch, src, k, fu, fv, fc, fr, nu, nv, ns, nt, mode, dc, dr, 1.0, acc)
+        return
+    half = 0.5 * (aperture - 1)
+    count = 0
+    for a in range(aperture):
+        ov = a - half
+        gv = fv + ov
+        if gv < -0.5 or gv > nv - 0.5:
+            continue
+        for b in range(aperture):
+            ou = b - half
+            gu = fu + ou
+            if gu < -0.5 or gu > nu - 0.5:
+                continue
+            count += 1
+    if count == 0:
+        _interp(fetch, src, k, fu, fv, fc, fr, nu, nv, ns, nt, mode, dc, dr, 1.0, acc)
+        return
+    w = 1.0 / count
+    for a in range(aperture):
+        ov = a - half
+        gv = fv + ov
+        if gv < -0.5 or gv > nv - 0.5:
+            continue
+        for b in range(aperture):
+            ou = b - half
+            gu = fu + ou
+            if gu < -0.5 or gu > nu - 0.5:
+                continue
+            # Looking up from a uv offset keeps the focal plane: shift st the same way.
+            _interp(
+                fetch, src, k, gu, gv, fc + dc * ou, fr + dr * ov,
+                nu, nv, ns, nt, mode, dc, dr, w, acc,
+            )
+
+
+@nb.njit(inline="always", cache=True)
+def _rgbf(p: np.uint32) -> tuple[np.float32, np.float32, np.float32]:
+    return (
+        np.float32(p & np.uint32(0xFF)),
+        np.float32((p >> np.uint32(8)) & np.uint32(0xFF)),
+        np.float32((p >> np.uint32(16)) & np.uint32(0xFF)),
+    )
+
+
+_M_RB = np.uint32(0x00FF00FF)
+_M_G = np.uint32(0x0000FF00)
+_HALF_RB = np.uint32(0x00800080)
+_HALF_G = np.uint32(0x00008000)
+_U8 = np.uint32(8)
+
+
+@nb.njit(inline="always", cache=True)
+def _blend4(
+    p0: np.uint32, p1: np.uint32, p2: np.uint32, p3: np.uint32,
+    w0: np.uint32, w1: np.uint32, w2: np.uint32, w3: np.uint32,
+) -> np.uint32:
+    """Weighted sum of four packed RGB samples with 8-bit weights summing to 256.
+
+    Red and blue share one 32-bit multiply (16-bit lanes: 255 * 256 < 2**16), green gets
+    another; the result is rounded to nearest."""
+    rb = (p0 & _M_RB) * w0 + (p1 & _M_RB) * w1 + (p2 & _M_RB) * w2 + (p3 & _M_RB) * w3
+    g = (p0 & _M_G) * w0 + (p1 & _M_G) * w1 + (p2 & _M_G) * w2 + (p3 & _M_G) * w3
+    return (((rb + _HALF_RB) >> _U8) & _M_RB) | (((g + _HALF_G) >> _U8) & _M_G)
+
+
+@nb.njit(inline="always", cache=True)
+def _bilinear_weights(
+    fa: float, fb: float
+) -> tuple[np.uint32, np.uint32, np.uint32, np.uint32]:
+    """Bilinear weights for fractional offsets (fa, fb) in [0, 1), quantised to 1/256 and
+    summing to exactly 256: (w00, w10, w01, w11) with the first index along a."""
+    wa = np.uint32(int(fa * 256.0 + 0.5))
+    wb = np.uint32(int(fb * 256.0 + 0.5))
+    w11 = (wa * wb + np.uint32(128)) >> _U8
+    w10 = wa - w11
+    w01 = wb - w11
+    w00 = np.uint32(256) - wa - wb + w11
+    return w00, w10, w01, w11
+
+
+@nb.njit(inline="always", cache=True)
+def _uvst_fast(
+    fetch: Any, src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
+    nu: int, nv: int, ns: int, nt: int,
+) -> np.uint32:
+    """Quadrilinear lookup with the focal plane on st and a pinhole aperture: the st
+    footprint and weights are shared by the four uv samples. Integer (SWAR) blending with
+    8-bit weights: at most one level of rounding error per stage."""
+    u0f = math.floor(fu)
+    v0f = math.floor(fv)
+    c0f = math.floor(fc)
+    r0f = math.floor(fr)
+    iu0 = _clampi(int(u0f), nu)
+    iu1 = _clampi(int(u0f) + 1, nu)
+    iv0 = _clampi(int(v0f), nv)
+    iv1 = _clampi(int(v0f) + 1, nv)
+    c0 = _clampi(int(c0f), ns)
+    c1 = _clampi(int(c0f) + 1, ns)
+    r0 = _clampi(int(r0f), nt)
+    r1 = _clampi(int(r0f) + 1, nt)
+    s00, s10, s01, s11 = _bilinear_weights(fc - c0f, fr - r0f)
+    q00 = _blend4(
+        fetch(src, k, iv0, iu0, r0, c0), fetch(src, k, iv0, iu0, r0, c1),
+        fetch(src, k, iv0, iu0, r1, c0), fetch(src, k, iv0, iu0, r1, c1),
+        s00, s10, s01, s11,
+    )
+    q10 = _blend4(
+        fetch(src, k, iv0, iu1, r0, c0), fetch(src, k, iv0, iu1, r0, c1),
+        fetch(src, k, iv0, iu1, r1, c0), fetch(src, k, iv0, iu1, r1, c1),
+        s00, s10, s01, s11,
+    )
+    q01 = _blend4(
+        fetch(src, k, iv1, iu0, r0, c0), fetch(src, k, iv1, iu0, r0, c1),
+        fetch(src, k, iv1, iu0, r1, c0), fetch(src, k, iv1, iu0, r1, c1),
+        s00, s10, s01, s11,
+    )
+    q11 = _blend4(
+        fetch(src, k, iv1, iu1, r0, c0), fetch(src, k, iv1, iu1, r0, c1),
+        fetch(src, k, iv1, iu1, r1, c0), fetch(src, k, iv1, iu1, r1, c1),
+        s00, s10, s01, s11,
+    )
+    u00, u10, u01, u11 = _bilinear_weights(fu - u0f, fv - v0f)
+    return _blend4(q00, q10, q01, q11, u00, u10, u01, u11)
+
+
+@nb.njit(inline="always", cache=True)
+def _nearest_fast(
+    fetch: Any, src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
+    nu: int, nv: int, ns: int, nt: int,
+) -> np.uint32:
+    return fetch(
+        src, k,
+        _clampi(int(math.floor(fv + 0.5)), nv), _clampi(int(math.floor(fu + 0.5)), nu),
+        _clampi(int(math.floor(fr + 0.5)), nt), _clampi(int(math.floor(fc + 0.5)), ns),
+    )
+
+
+@nb.njit(inline="always", cache=True)
+def _store_packed(out: np.ndarray, y: int, x: int, p: np.uint32) -> None:
+    out[y, x, 0] = np.uint8(p & np.uint32(0xFF))
+    out[y, x, 1] = np.uint8((p >> _U8) & np.uint32(0xFF))
+    out[y, x, 2] = np.uint8((p >> np.uint32(16)) & np.uint32(0xFF))
+
+
+@nb.njit(inline="always", cache=True)
+def _store(out: np.ndarray, y: int, x: int, acc: np.ndarray) -> None:
+    for c in range(3):
+        val = acc[c] + 0.5
+        if val < 0.0:
+            val = 0.0
+        elif val > 255.0:
+            val = 255.0
+        out[y, x, c] = np.uint8(val)
+
+
+@nb.njit(inline="always", cache=True)
+def _lin(P: np.ndarray, k: int, base: int, y: float) -> tuple[float, float]:
+    """(slope, value at x = 0) along row ``y`` of the linear form ``P[k, base:base+3] . p``."""
+    return P[k, base], P[k, base + 1] * y + P[k, base + 2]
+
+
+@nb.njit(inline="always", cache=True)
+def _clip(lo: float, hi: float, a: float, b: float) -> tuple[float, float]:
+    """Intersect [lo, hi] with {x : a x + b >= 0}."""
+    if a > 0.0:
+        x0 = -b / a
+        if x0 > lo:
+            lo = x0
+    elif a < 0.0:
+        x1 = -b / a
+        if x1 < hi:
+            hi = x1
+    elif b < 0.0:
+        return 1.0, 0.0
+    return lo, hi
+
+
+@nb.njit(inline="always", cache=True)
+def _row_interval(P: np.ndarray, k: int, y: float, sig_u: float, W: int) -> tuple[int, int]:
+    """Pixel columns [x0, x1] of row ``y`` where slab ``k`` is valid with sign(h_uv[2]) =
+    ``sig_u``. Every validity condition is linear in x along a row once the signs of
+    h_uv[2] and h_st[2] are fixed, so the valid set is one interval."""
+    sig_s = -P[k, P_AST_SIGN]  # the st point must lie in front of the camera
+    lo = -0.5
+    hi = W - 0.5
+    a, b = _lin(P, k, P_AUV + 6, y)
+    au, bu = a, b
+    lo, hi = _clip(lo, hi, sig_u * a, sig_u * b)
+    a, b = _lin(P, k, P_AST + 6, y)
+    as_, bs = a, b
+    lo, hi = _clip(lo, hi, sig_s * a, sig_s * b)
+    a, b = _lin(P, k, P_G, y)
+    lo, hi = _clip(lo, hi, sig_u * sig_s * a, sig_u * sig_s * b)
+    for e in range(4):
+        a, b = _lin(P, k, P_EUV + 3 * e, y)
+        lo, hi = _clip(lo, hi, sig_u * (a + EDGE_EPS * au), sig_u * (b + EDGE_EPS * bu))
+        a, b = _lin(P, k, P_EST + 3 * e, y)
+        lo, hi = _clip(lo, hi, sig_s * (a + EDGE_EPS * as_), sig_s * (b + EDGE_EPS * bs))
+    if hi < lo:
+        return 0, -1
+    x0 = int(math.ceil(lo))
+    x1 = int(math.floor(hi))
+    if x0 < 0:
+        x0 = 0
+    if x1 > W - 1:
+        x1 = W - 1
+    return x0, x1
+
+
+@nb.njit(cache=True)
+def _margin(P: np.ndarray, k: int, x: float, y: float) -> float:
+    """Smallest edge margin over both quadrilaterals, in texture units."""
+    hu = P[k, P_AUV + 6] * x + P[k, P_AUV + 7] * y + P[k, P_AUV + 8]
+    hs = P[k, P_AST + 6] * x + P[k, P_AST + 7] * y + P[k, P_AST + 8]
+    m = 1e300
+    for e in range(4):
+        du = (P[k, P_EUV + 3 * e] * x + P[k, P_EUV + 3 * e + 1] * y + P[k, P_EUV + 3 * e + 2]) / hu
+        ds = (P[k, P_EST + 3 * e] * x + P[k, P_EST + 3 * e + 1] * y + P[k, P_EST + 3 * e + 2]) / hs
+        m = min(m, du, ds)
+    return m
+
+
+@nb.njit(parallel=True, cache=True)
+def render_camera_kernel(
+    fetch: Any,
+    src: Any,
+    P: np.ndarray,
+    out: np.ndarray,
+    mode: int,
+    disparity: float,
+    aperture: int,
+    background: np.ndarray,
+    coverage: np.ndarray,
+) -> None:
+    """Render every pixel of ``out`` (H, W, 3); ``coverage[y, x]`` gets the slab index used
+    (or -1 for background). Where slabs overlap, a pixel uses the slab whose ray lies
+    deepest inside both quadrilaterals (largest minimum edge margin, texture units)."""
+    H, W = out.shape[0], out.shape[1]
+    K = P.shape[0]
+    # Pinhole aperture, focal plane on st: specialised nearest / uvst paths.
+    fast = mode if (aperture <= 1 and disparity == 0.0 and mode != 1) else -1
+    for y in nb.prange(H):
+        acc = np.zeros(3, dtype=np.float32)
+        owner = coverage[y]
+        owner[:] = -1
+        fy = float(y)
+        for k in range(K):
+            if P[k, P_CULLED] != 0.0:
+                continue
+            for sig_u in (1.0, -1.0):
+                x0, x1 = _row_interval(P, k, fy, sig_u, W)
+                for x in range(x0, x1 + 1):
+                    j = owner[x]
+                    if j < 0 or _margin(P, k, x, fy) > _margin(P, j, x, fy):
+                        owner[x] = k
+        for x in range(W):
+            k = owner[x]
+            if k < 0:
+                out[y, x, 0] = background[0]
+                out[y, x, 1] = background[1]
+                out[y, x, 2] = background[2]
+                continue
+            fx = float(x)
+            inv_u = 1.0 / (P[k, P_AUV + 6] * fx + P[k, P_AUV + 7] * fy + P[k, P_AUV + 8])
+            inv_s = 1.0 / (P[k, P_AST + 6] * fx + P[k, P_AST + 7] * fy + P[k, P_AST + 8])
+            u = (P[k, P_AUV] * fx + P[k, P_AUV + 1] * fy + P[k, P_AUV + 2]) * inv_u
+            v = (P[k, P_AUV + 3] * fx + P[k, P_AUV + 4] * fy + P[k, P_AUV + 5]) * inv_u
+            s = (P[k, P_AST] * fx + P[k, P_AST + 1] * fy + P[k, P_AST + 2]) * inv_s
+            t = (P[k, P_AST + 3] * fx + P[k, P_AST + 4] * fy + P[k, P_AST + 5]) * inv_s
+            fu = u * P[k, P_UVAFF] + P[k, P_UVAFF + 1]
+            fv = v * P[k, P_UVAFF + 2] + P[k, P_UVAFF + 3]
+            fc = s * P[k, P_STAFF] + P[k, P_STAFF + 1]
+            fr = t * P[k, P_STAFF + 2] + P[k, P_STAFF + 3]
+            if fast == 2:
+                _store_packed(out, y, x, _uvst_fast(
+                    fetch, src, k, fu, fv, fc, fr,
+                    int(P[k, P_N]), int(P[k, P_N + 1]), int(P[k, P_N + 2]), int(P[k, P_N + 3]),
+                ))
+            elif fast == 0:
+                _store_packed(out, y, x, _nearest_fast(
+                    fetch, src, k, fu, fv, fc, fr,
+                    int(P[k, P_N]), int(P[k, P_N + 1]), int(P[k, P_N + 2]), int(P[k, P_N + 3]),
+                ))
+            else:
+                _sample(fetch, src, P, k, fu, fv, fc, fr, mode, disparity, aperture, acc)
+                _store(out, y, x, acc)
+
+
+@nb.njit(parallel=True, cache=True)
+def render_grid_kernel(
+    fetch: Any,
+    src: Any,
+    P: np.ndarray,
+    k: int,
+    fu: float,
+    fv: float,
+    out: np.ndarray,
+    mode: int,
+    disparity: float,
+    aperture: int,
+) -> None:
+    """The view from uv grid position (fu, fv) of slab ``k``, sampled on its st grid:
+    output pixel (row, col) is st sample (col, row)."""
+    H, W = out.shape[0], out.shape[1]
+    for r in nb.prange(H):
+        acc = np.zeros(3, dtype=np.float32)
+        for c in range(W):
+            _sample(fetch, src, P, k, fu, fv, float(c), float(r), mode, disparity, aperture, acc)
+            _store(out, r, c, acc)

@@ -1,0 +1,344 @@
+"""Compression (issue 6): VQ + entropy coding, random access, container integrity."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+import zlib
+from pathlib import Path
+from typing import Any
+
+import numba as nb
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from lightslab.compression import (
+    CompressionSettings,
+    LfzError,
+    compress_lightfield,
+    compress_to_ratio,
+    decompress,
+    index_bytes,
+    load_lfz,
+    parse_header,
+    parse_tile,
+    psnr,
+)
+from lightslab.lightfield import LightField, LightSlab, Quad, VQSource, unpack_rgb
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def make_slab(nu: int, nv: int, ns: int, nt: int, name: str = "slab") -> LightSlab:
+    tex = [[0, 0], [1, 0], [1, 1], [0, 1]]
+    uv = Quad([[-1, -1, 1, 1], [1, -1, 1, 1], [1, 1, 1, 1], [-1, 1, 1, 1]], tex)
+    st_ = Quad([[-1, -1, 0, 1], [1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1]], tex)
+    return LightSlab(uv, st_, (nu, nv), (ns, nt), name=name)
+
+
+def synthetic_lf(nv: int = 4, nu: int = 4, nt: int = 16, ns: int = 16, n_slabs: int = 1,
+                 seed: int = 0) -> LightField:
+    """Smooth colour ramps moving with a one-pixel disparity, plus a little noise."""
+    rng = np.random.default_rng(seed)
+    slabs, samples = [], []
+    for k in range(n_slabs):
+        r, c = np.mgrid[0:nt, 0:ns].astype(np.float64)
+        a = np.empty((nv, nu, nt, ns, 3), np.uint8)
+        for iv in range(nv):
+            for iu in range(nu):
+                x, y = c + iu, r + iv
+                img = np.stack([
+                    128 + 100 * np.sin(x / 3.0 + k),
+                    128 + 100 * np.cos(y / 4.0),
+                    128 + 60 * np.sin((x + y) / 5.0),
+                ], -1) + rng.normal(0, 3, (nt, ns, 3))
+                a[iv, iu] = np.clip(img, 0, 255).astype(np.uint8)
+        slabs.append(make_slab(nu, nv, ns, nt, name=f"s{k}"))
+        samples.append(a)
+    return LightField(slabs, samples)
+
+
+def load_benchmark() -> Any:
+    spec = importlib.util.spec_from_file_location("bench_compression",
+                                                  REPO / "benchmarks" / "compression.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["bench_compression"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+FAST = CompressionSettings(codebook=32, codebook2=8, niter=4)
+
+
+@nb.njit(cache=True)
+def _fetch_loop(fetch: Any, src: Any, q: Any) -> Any:
+    out = np.empty(q.shape[0], np.uint32)
+    for i in range(q.shape[0]):
+        out[i] = fetch(src, q[i, 0], q[i, 1], q[i, 2], q[i, 3], q[i, 4])
+    return out
+
+
+# -- round trip and random access -------------------------------------------------------------
+@pytest.mark.parametrize("mode", ["paper", "ordered", "ycc", "residual"])
+def test_round_trip_and_random_access(tmp_path: Path, mode: str) -> None:
+    lf = synthetic_lf(nv=3, nu=5, nt=13, ns=11, n_slabs=2)  # odd sizes: padded tiles
+    s = FAST.with_(mode=mode)
+    res = compress_lightfield(lf, tmp_path / "a.lfz", s)
+    back = decompress(tmp_path / "a.lfz")
+    for k in range(2):
+        assert back.samples[k].shape == lf.samples[k].shape
+        assert np.array_equal(back.samples[k], res.source.decode_slab(k))
+    # PSNR of the round trip, computed independently here, matches the library's figure
+    d = np.concatenate([(a.astype(float) - b.astype(float)).ravel()
+                        for a, b in zip(lf.samples, back.samples, strict=True)])
+    p = 10 * math.log10(255**2 / np.mean(d**2))
+    assert psnr(lf, back) == pytest.approx(p, abs=1e-9)
+    assert p > 22.0  # a real codebook, not garbage
+    # random access from a compiled loop equals the decompressed samples
+    src = load_lfz(tmp_path / "a.lfz")
+    rng = np.random.default_rng(1)
+    n = 2000
+    ks = rng.integers(0, 2, n)
+    q = np.stack([ks, rng.integers(0, 3, n), rng.integers(0, 5, n), rng.integers(0, 13, n),
+                  rng.integers(0, 11, n)], axis=1).astype(np.int64)
+    got = unpack_rgb(_fetch_loop(src.numba_fetch, src.numba_src, q))
+    want = np.stack([back.samples[int(k)][v, u, r, c] for k, v, u, r, c in q])
+    assert np.array_equal(got, want)
+
+
+def test_round_trip_psnr_equals_benchmark_figure(tmp_path: Path) -> None:
+    bench = load_benchmark()
+    lf = synthetic_lf()
+    s = FAST.with_(mode="ordered")
+    row = bench.run_mode(lf, s, tmp_path / "b.lfz", "synthetic")
+    back = decompress(tmp_path / "b.lfz")
+    assert row["psnr_db"] == pytest.approx(psnr(lf, back), abs=1e-9)
+    assert row["ratio"] == pytest.approx(3 * lf.n_samples / (tmp_path / "b.lfz").stat().st_size)
+
+
+def test_sheared_tiles_round_trip(tmp_path: Path) -> None:
+    lf = synthetic_lf(nv=4, nu=4, nt=12, ns=12)
+    res = compress_lightfield(lf, tmp_path / "s.lfz", FAST.with_(shear="auto", mode="residual"))
+    assert res.source.shifts(0, 0)[1].max() > 0  # the ramps move: a shear was chosen
+    back = decompress(tmp_path / "s.lfz")
+    assert np.array_equal(back.samples[0], res.source.decode_slab(0))
+    assert psnr(lf, back) > 25.0
+
+
+def test_deterministic(tmp_path: Path) -> None:
+    lf = synthetic_lf()
+    compress_lightfield(lf, tmp_path / "1.lfz", FAST)
+    compress_lightfield(lf, tmp_path / "2.lfz", FAST)
+    assert (tmp_path / "1.lfz").read_bytes() == (tmp_path / "2.lfz").read_bytes()
+
+
+# -- the paper's arithmetic -------------------------------------------------------------------
+def test_paper_rate_arithmetic(tmp_path: Path) -> None:
+    # section 4.1: 48-d tiles, 8 bits per element, 16384 codewords
+    k_dim, l_bits, N = 48, 8, 16384
+    assert k_dim * l_bits / math.log2(N) == pytest.approx(384 / 14)
+    assert round(k_dim * l_bits / math.log2(N)) == 27
+    assert index_bytes(N) == 2  # 14 bits padded to 2 bytes ...
+    assert k_dim * l_bits / (8 * index_bytes(N)) == 24  # ... so 24:1
+    # Table III: lion 402.7 MB raw, 2 bytes per 48-d tile -> 16.8 MB index array
+    assert 402.7 / 24 == pytest.approx(16.8, abs=0.05)
+    assert [index_bytes(k) for k in (1, 2, 256, 257, 8192, 65536)] == [1, 1, 1, 2, 2, 2]
+    # and the file really stores one 2-byte index per tile
+    lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32)
+    src = compress_lightfield(
+        lf, tmp_path / "p.lfz", FAST.with_(codebook=300, entropy="gzip")).source
+    assert src.stages[0].indices[0].shape == (2, 2, 16, 16)
+    assert src.stages[0].n_codewords == 300
+    data = (tmp_path / "p.lfz").read_bytes()
+    header, _ = parse_header(data)
+    assert header.stages[0].index_bytes == 2
+    assert header.entropy == "gzip"
+
+
+def test_parse_tile() -> None:
+    assert parse_tile("2x2x2x2") == (2, 2, 2, 2)
+    assert parse_tile("1x1x2x2") == (1, 1, 2, 2)
+    assert parse_tile("4x2x3x5") == (2, 4, 3, 5)  # U x V x T x S -> (V, U, T, S)
+    with pytest.raises(ValueError, match="UxVxTxS"):
+        parse_tile("2x2")
+
+
+# -- hard cases ------------------------------------------------------------------------------
+def test_all_black_field(tmp_path: Path) -> None:
+    lf = LightField([make_slab(4, 4, 8, 8)], [np.zeros((4, 4, 8, 8, 3), np.uint8)])
+    res = compress_lightfield(lf, tmp_path / "k.lfz", FAST.with_(codebook=64))
+    assert res.source.stages[0].n_codewords == 1  # every vector identical
+    assert psnr(lf, decompress(tmp_path / "k.lfz")) == math.inf
+
+
+def test_identical_vectors_with_kmeans_empty_clusters(tmp_path: Path) -> None:
+    # two colours only but more than the codebook's worth of training: exact anyway
+    a = np.zeros((2, 2, 8, 8, 3), np.uint8)
+    a[:, :, :, 4:] = 200
+    lf = LightField([make_slab(2, 2, 8, 8)], [a])
+    back = decompress(compress_lightfield(lf, tmp_path / "e.lfz", FAST.with_(codebook=16)).path)
+    assert np.array_equal(back.samples[0], a)
+
+
+def test_training_set_smaller_than_codebook(tmp_path: Path) -> None:
+    lf = synthetic_lf(nv=2, nu=2, nt=8, ns=8)  # 16 tiles of 48-d; asks for 256 codewords
+    res = compress_lightfield(lf, tmp_path / "t.lfz", FAST.with_(codebook=256,
+                                                                 train_fraction=0.01))
+    assert res.source.stages[0].n_codewords <= 16
+    back = decompress(tmp_path / "t.lfz")
+    assert np.array_equal(back.samples[0], lf.samples[0])  # every tile is a codeword
+
+
+def test_codebook_of_one(tmp_path: Path) -> None:
+    lf = synthetic_lf()
+    res = compress_lightfield(lf, tmp_path / "o.lfz", FAST.with_(codebook=1))
+    assert res.source.stages[0].n_codewords == 1
+    back = decompress(tmp_path / "o.lfz")
+    cw = res.source.stages[0].codebook[0].reshape(2, 2, 2, 2, 3)
+    # every tile decodes to the one codeword (the field's mean tile)
+    tiles = back.samples[0].reshape(2, 2, 2, 2, 8, 2, 8, 2, 3).transpose(0, 2, 4, 6, 1, 3, 5,
+                                                                             7, 8)
+    assert np.all(tiles == cw)
+    assert 5.0 < psnr(lf, back) < 20.0
+
+
+def test_odd_sizes_edge_padding(tmp_path: Path) -> None:
+    lf = synthetic_lf(nv=3, nu=3, nt=7, ns=9)
+    s = FAST.with_(tile=(2, 2, 4, 4), codebook=64)
+    res = compress_lightfield(lf, tmp_path / "odd.lfz", s)
+    assert res.source.stages[0].indices[0].shape == (2, 2, 2, 3)
+    back = decompress(tmp_path / "odd.lfz")
+    assert back.samples[0].shape == (3, 3, 7, 9, 3)
+
+
+def test_65536_codewords(tmp_path: Path) -> None:
+    # 1x1x1x1 tiles over a 256 x 256 view of all-distinct colours: 65,536 codewords,
+    # indices use the full 16-bit range, and the field is reproduced exactly.
+    i = np.arange(65536)
+    img = np.stack([i % 256, i // 256, (i * 7) % 256], -1).astype(np.uint8).reshape(256, 256, 3)
+    lf = LightField([make_slab(1, 1, 256, 256)], [img[None, None]])
+    s = CompressionSettings(tile=(1, 1, 1, 1), codebook=65536, niter=1)
+    res = compress_lightfield(lf, tmp_path / "big.lfz", s)
+    st_ = res.source.stages[0]
+    assert st_.n_codewords == 65536 and int(st_.indices[0].max()) == 65535
+    assert np.array_equal(decompress(tmp_path / "big.lfz").samples[0], lf.samples[0])
+
+
+def test_bad_settings() -> None:
+    with pytest.raises(ValueError, match="codebook"):
+        CompressionSettings(codebook=65537)
+    with pytest.raises(ValueError, match="mode"):
+        CompressionSettings(mode="jpeg")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="train_fraction"):
+        CompressionSettings(train_fraction=0.0)
+
+
+# -- target ratio ----------------------------------------------------------------------------
+def test_target_ratio_picks_best_reaching(tmp_path: Path) -> None:
+    lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32)
+    cands = [FAST.with_(mode="ordered", codebook=k) for k in (8, 64)]
+    cands.append(FAST.with_(mode="residual", codebook=64, codebook2=16))
+    res, tried = compress_to_ratio(lf, tmp_path / "r.lfz", 3.0, FAST, candidates=cands)
+    assert res.ratio >= 3.0
+    ok = [t for t in tried if t["ratio"] >= 3.0]
+    assert psnr(lf, res.source) == pytest.approx(max(t["psnr_db"] for t in ok), abs=1e-9)
+    with pytest.raises(ValueError, match="no mode reaches"):
+        compress_to_ratio(lf, tmp_path / "x.lfz", 1e6, FAST, candidates=cands[:1])
+
+
+# -- corrupted files ---------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def lfz_bytes(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    p = tmp_path_factory.mktemp("lfz") / "c.lfz"
+    compress_lightfield(synthetic_lf(n_slabs=2), p, FAST.with_(mode="residual"))
+    return p.read_bytes()
+
+
+def test_truncated_refused(tmp_path: Path, lfz_bytes: bytes) -> None:
+    p = tmp_path / "t.lfz"
+    for n in sorted({0, 3, 10, 17, 100, len(lfz_bytes) // 2, len(lfz_bytes) - 13,
+                     len(lfz_bytes) - 1}):
+        p.write_bytes(lfz_bytes[:n])
+        with pytest.raises(LfzError, match=r"t\.lfz"):
+            load_lfz(p)
+
+
+def test_bit_flips_refused(tmp_path: Path, lfz_bytes: bytes) -> None:
+    p = tmp_path / "f.lfz"
+    rng = np.random.default_rng(0)
+    positions = np.unique(np.concatenate([np.arange(0, 40), rng.integers(0, len(lfz_bytes),
+                                                                         150)]))
+    for pos in positions:
+        b = bytearray(lfz_bytes)
+        b[pos] ^= 1 << int(rng.integers(0, 8))
+        p.write_bytes(bytes(b))
+        with pytest.raises(LfzError):
+            load_lfz(p)
+
+
+def test_appended_bytes_refused(tmp_path: Path, lfz_bytes: bytes) -> None:
+    p = tmp_path / "x.lfz"
+    p.write_bytes(lfz_bytes + b"\0")
+    with pytest.raises(LfzError, match="truncated or extended"):
+        load_lfz(p)
+
+
+def test_good_file_loads(lfz_bytes: bytes, tmp_path: Path) -> None:
+    p = tmp_path / "g.lfz"
+    p.write_bytes(lfz_bytes)
+    src = load_lfz(p)
+    assert isinstance(src, VQSource) and len(src.stages) == 2
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=400))
+def test_fuzz_header_random_bytes(data: bytes) -> None:
+    with pytest.raises(LfzError):
+        parse_header(data)
+
+
+def _with_header(lfz: bytes, hbytes: bytes) -> bytes:
+    import struct
+
+    return struct.pack("<4sHHII", b"LFZ\x1a", 1, 0, len(hbytes), zlib.crc32(hbytes)) + hbytes
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_fuzz_header_mutated_json(lfz_bytes: bytes, data: st.DataObject) -> None:
+    """Mutations of a valid header (with a correct crc) parse or fail with LfzError only."""
+    import struct
+
+    hlen = struct.unpack_from("<I", lfz_bytes, 8)[0]
+    header = bytearray(lfz_bytes[16 : 16 + hlen])
+    for _ in range(data.draw(st.integers(1, 4))):
+        op = data.draw(st.sampled_from(["flip", "cut", "insert"]))
+        i = data.draw(st.integers(0, max(0, len(header) - 1)))
+        if op == "flip" and header:
+            header[i] = data.draw(st.integers(0, 255))
+        elif op == "cut":
+            del header[i : i + data.draw(st.integers(1, 20))]
+        else:
+            header[i:i] = data.draw(st.binary(min_size=1, max_size=8))
+    try:
+        parse_header(_with_header(lfz_bytes, bytes(header)))
+    except LfzError:
+        pass
+
+
+# -- scale-out ------------------------------------------------------------------------------
+def test_dask_local_cluster_byte_identical(tmp_path: Path) -> None:
+    from distributed import Client, LocalCluster
+
+    lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32, n_slabs=2)
+    s = FAST.with_(mode="residual", chunk_tiles=200)  # several chunks per slab
+    compress_lightfield(lf, tmp_path / "local.lfz", s)
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        compress_lightfield(lf, tmp_path / "dask.lfz", s, scheduler=client)
+    assert (tmp_path / "local.lfz").read_bytes() == (tmp_path / "dask.lfz").read_bytes()

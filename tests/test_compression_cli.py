@@ -1,0 +1,64 @@
+"""``lightslab compress`` / ``decompress`` on a store, and rendering straight from .lfz."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from typer.testing import CliRunner
+
+from lightslab.cli import app
+from lightslab.compression import load_lfz, psnr
+from lightslab.lightfield import open_lightfield, save_lightfield
+
+from test_compression import FAST, load_benchmark, synthetic_lf
+
+
+def test_cli_round_trip(tmp_path: Path) -> None:
+    lf = synthetic_lf(nv=4, nu=4, nt=16, ns=16)
+    save_lightfield(lf, tmp_path / "lf", progress=False)
+    runner = CliRunner()
+    r = runner.invoke(app, ["compress", str(tmp_path / "lf"), "--out", str(tmp_path / "x.lfz"),
+                            "--codebook", "32", "--mode", "paper", "--entropy", "gzip",
+                            "--niter", "3"])
+    assert r.exit_code == 0, r.output
+    assert "ratio" in r.output and "PSNR" in r.output and "train" in r.output
+    src = load_lfz(tmp_path / "x.lfz")
+    assert src.stages[0].n_codewords == 32
+    r = runner.invoke(app, ["decompress", str(tmp_path / "x.lfz"), "--out",
+                            str(tmp_path / "back"), "--reference", str(tmp_path / "lf")])
+    assert r.exit_code == 0, r.output
+    back = open_lightfield(tmp_path / "back")
+    assert np.array_equal(back.samples[0], src.decode_slab(0))
+    assert f"{psnr(lf, back):.2f} dB" in r.output
+
+
+def test_cli_errors_are_one_line(tmp_path: Path) -> None:
+    runner = CliRunner()
+    (tmp_path / "bad.lfz").write_bytes(b"LFZ\x1a garbage")
+    r = runner.invoke(app, ["decompress", str(tmp_path / "bad.lfz"), "--out",
+                            str(tmp_path / "o")])
+    assert r.exit_code == 2
+    assert "bad.lfz" in r.output and "Traceback" not in r.output
+    r = runner.invoke(app, ["compress", str(tmp_path / "missing"), "--out",
+                            str(tmp_path / "y.lfz")])
+    assert r.exit_code == 2
+
+
+def test_render_from_lfz_equals_render_from_decompressed(tmp_path: Path) -> None:
+    from lightslab.compression import compress_lightfield
+    from lightslab.viewer import render_camera, render_uv_view
+
+    bench = load_benchmark()
+    lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32, n_slabs=2)
+    for mode in ("ordered", "residual"):
+        res = compress_lightfield(lf, tmp_path / f"{mode}.lfz", FAST.with_(mode=mode))
+        src = load_lfz(res.path)
+        dec = src.to_lightfield()
+        cam = bench.bench_camera(lf, size=48)
+        a = render_camera(src, cam, mode="uvst")
+        b = render_camera(dec, cam, mode="uvst")
+        assert a.std() > 1.0  # the camera sees the slab
+        assert np.array_equal(a, b)
+        assert np.array_equal(render_uv_view(src, 1.5, 2.25, slab=1),
+                              render_uv_view(dec, 1.5, 2.25, slab=1))
