@@ -183,7 +183,10 @@ def _image_peer(views: list[np.ndarray], ext: str, params: list[int]) -> tuple[i
         if not ok:
             raise RuntimeError(f"OpenCV could not encode {ext}")
         nbytes += buf.size
-        dec = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
+        dec = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        if dec is None:
+            raise RuntimeError(f"OpenCV could not decode its own {ext}")
+        dec = dec[..., ::-1]
         d = (dec.astype(np.int64) - v.astype(np.int64)).ravel()
         sse += float(d @ d)
         n += d.size
@@ -221,8 +224,6 @@ def x265_peer(lf: LightField, dataset: str, quick: bool) -> list[dict[str, Any]]
         print("ffmpeg not installed: x265 peer skipped", file=sys.stderr)
         return []
     rows = []
-    for k, a in enumerate(lf.samples):
-        del k, a
     views = _views(lf)
     shapes = {v.shape for v in views}
     if len(shapes) != 1:
@@ -294,7 +295,7 @@ def mode_list(name: str, quick: bool, full: bool) -> list[CompressionSettings]:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--quick", action="store_true", help="fewer modes and qualities")
     ap.add_argument("--full", action="store_true", help="more modes (slow)")

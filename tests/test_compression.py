@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import math
 import sys
@@ -145,7 +146,7 @@ def test_paper_rate_arithmetic(tmp_path: Path) -> None:
     assert index_bytes(N) == 2  # 14 bits padded to 2 bytes ...
     assert k_dim * l_bits / (8 * index_bytes(N)) == 24  # ... so 24:1
     # Table III: lion 402.7 MB raw, 2 bytes per 48-d tile -> 16.8 MB index array
-    assert 402.7 / 24 == pytest.approx(16.8, abs=0.05)
+    assert pytest.approx(16.8, abs=0.05) == 402.7 / 24
     assert [index_bytes(k) for k in (1, 2, 256, 257, 8192, 65536)] == [1, 1, 1, 2, 2, 2]
     # and the file really stores one 2-byte index per tile
     lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32)
@@ -325,10 +326,8 @@ def test_fuzz_header_mutated_json(lfz_bytes: bytes, data: st.DataObject) -> None
             del header[i : i + data.draw(st.integers(1, 20))]
         else:
             header[i:i] = data.draw(st.binary(min_size=1, max_size=8))
-    try:
+    with contextlib.suppress(LfzError):
         parse_header(_with_header(lfz_bytes, bytes(header)))
-    except LfzError:
-        pass
 
 
 # -- scale-out ------------------------------------------------------------------------------
@@ -339,6 +338,6 @@ def test_dask_local_cluster_byte_identical(tmp_path: Path) -> None:
     s = FAST.with_(mode="residual", chunk_tiles=200)  # several chunks per slab
     compress_lightfield(lf, tmp_path / "local.lfz", s)
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      dashboard_address=":0") as cluster, Client(cluster) as client:
         compress_lightfield(lf, tmp_path / "dask.lfz", s, scheduler=client)
     assert (tmp_path / "local.lfz").read_bytes() == (tmp_path / "dask.lfz").read_bytes()

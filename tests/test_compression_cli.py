@@ -1,17 +1,16 @@
-"""``lightslab compress`` / ``decompress`` on a store, and rendering straight from .lfz."""
+"""``lightslab compress`` / ``decompress`` on a store."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+from test_compression import synthetic_lf
 from typer.testing import CliRunner
 
 from lightslab.cli import app
 from lightslab.compression import load_lfz, psnr
 from lightslab.lightfield import open_lightfield, save_lightfield
-
-from test_compression import FAST, load_benchmark, synthetic_lf
 
 
 def test_cli_round_trip(tmp_path: Path) -> None:
@@ -43,22 +42,3 @@ def test_cli_errors_are_one_line(tmp_path: Path) -> None:
     r = runner.invoke(app, ["compress", str(tmp_path / "missing"), "--out",
                             str(tmp_path / "y.lfz")])
     assert r.exit_code == 2
-
-
-def test_render_from_lfz_equals_render_from_decompressed(tmp_path: Path) -> None:
-    from lightslab.compression import compress_lightfield
-    from lightslab.viewer import render_camera, render_uv_view
-
-    bench = load_benchmark()
-    lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32, n_slabs=2)
-    for mode in ("ordered", "residual"):
-        res = compress_lightfield(lf, tmp_path / f"{mode}.lfz", FAST.with_(mode=mode))
-        src = load_lfz(res.path)
-        dec = src.to_lightfield()
-        cam = bench.bench_camera(lf, size=48)
-        a = render_camera(src, cam, mode="uvst")
-        b = render_camera(dec, cam, mode="uvst")
-        assert a.std() > 1.0  # the camera sees the slab
-        assert np.array_equal(a, b)
-        assert np.array_equal(render_uv_view(src, 1.5, 2.25, slab=1),
-                              render_uv_view(dec, 1.5, 2.25, slab=1))

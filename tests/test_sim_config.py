@@ -207,3 +207,20 @@ def test_user_mesh_with_texture(tmp_path: Path) -> None:
     (tmp_path / "bad.yaml").write_text("objects:\n  - kind: mesh\n    mesh_path: nope.obj\n")
     with pytest.raises(ConfigError, match=r"nope\.obj: mesh file not found"):
         SimRig(tmp_path / "bad.yaml", max_frame_px=256)
+
+
+def test_diffuser_softens_lighting_and_surround_is_black() -> None:
+    from lightslab.simulation import SceneConfig
+
+    base = load_scene(REPO / "configs" / "scenes" / "default.yaml")
+    soft = SimRig(base.model_copy(update={"diffuser": True}), max_frame_px=256)
+    assert soft.model.nlight == 9 * len(base.lights)
+    assert not soft.model.light_castshadow.any()
+    np.testing.assert_allclose(soft.model.light_diffuse.sum(axis=0),
+                               [sum(light.diffuse for light in base.lights)] * 3)
+    soft.close()
+    empty = SimRig(SceneConfig(objects=[], platter_z_mm=None), max_frame_px=256)
+    cam = PinholeCamera(60.0, 60.0, 31.5, 23.5, 64, 48,
+                        look_at([0.0, -500.0, 0.0], [0, 0, 0], up=[0.0, 0.0, 1.0]))
+    assert empty.render(cam).max() == 0  # black velvet behind, black background
+    empty.close()

@@ -96,8 +96,9 @@ def register(app: typer.Typer) -> None:
                 if target_ratio is not None:
                     res, tried = compress_to_ratio(lf, out, target_ratio, s, scheduler, report)
                     for t in tried:
-                        console.print(f"  tried {t['settings']['mode']} k={t['settings']['codebook']}"
-                                      f": {t['psnr_db']:.2f} dB at {t['ratio']:.1f}:1")
+                        st_ = t["settings"]
+                        console.print(f"  tried {st_['mode']} k={st_['codebook']}: "
+                                      f"{t['psnr_db']:.2f} dB at {t['ratio']:.1f}:1")
                 else:
                     res = compress_lightfield(lf, out, s, scheduler, report)
             t = res.times_s

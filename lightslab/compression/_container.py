@@ -188,7 +188,8 @@ def parse_header(data: bytes, name: str = "<bytes>") -> tuple[Header, int]:
     if flags != 0:
         raise LfzError(f"{name}: unknown flags {flags:#x} (file corrupt or newer)")
     if version != CONTAINER_VERSION:
-        raise LfzError(f"{name}: .lfz version {version} unsupported (this reads {CONTAINER_VERSION})")
+        raise LfzError(
+            f"{name}: .lfz version {version} unsupported (this reads {CONTAINER_VERSION})")
     if hlen > MAX_HEADER or _PRE.size + hlen > len(data):
         raise LfzError(f"{name}: truncated header ({hlen} bytes declared)")
     hbytes = data[_PRE.size : _PRE.size + hlen]

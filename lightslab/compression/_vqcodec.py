@@ -159,8 +159,8 @@ def estimate_shear(samples: Any, candidates: NDArray[np.float64] | None = None) 
                     v2, u2 = v + dv, u + du
                     if v2 >= nv or u2 >= nu:
                         continue
-                    sr = int(round(-d * v2)) - int(round(-d * v))
-                    sc = int(round(-d * u2)) - int(round(-d * u))
+                    sr = round(-d * v2) - round(-d * v)
+                    sc = round(-d * u2) - round(-d * u)
                     A = a[v, u].astype(np.float32)
                     B = a[v2, u2].astype(np.float32)
                     # grid position g holds view 1's pixel g - s1 and view 2's g - s2:
@@ -213,7 +213,6 @@ def nearest(x: F32, codebook: F32, search: str = "auto") -> NDArray[np.int64]:
     lists, 1/16 of them probed), far faster for big codebooks, deterministic, and still
     exact for any vector that *is* a codeword.
     """
-    K, d = codebook.shape
     cb = np.ascontiguousarray(codebook, dtype=np.float32)
     q = np.ascontiguousarray(x, dtype=np.float32)
     ids = _exact_matches(q, cb)

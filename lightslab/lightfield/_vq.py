@@ -206,7 +206,7 @@ class VQSource:
                     )
                 if sr.shape != (slab.shape[0],) or sc.shape != (slab.shape[1],):
                     raise GeometryError(f"stage {j}, {slab.name}: shift tables mis-sized")
-                if sr.size and sr.min() < 0 or sc.size and sc.min() < 0:
+                if (sr.size and sr.min() < 0) or (sc.size and sc.min() < 0):
                     raise GeometryError(f"stage {j}, {slab.name}: shifts must be >= 0")
 
     def shifts(self, j: int, k: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -243,9 +243,9 @@ class VQSource:
                 packed = c[..., 0] | (c[..., 1] << 16) | (c[..., 2] << 32)
             cb_parts.append(packed.reshape(-1))
             for k, slab in enumerate(self.slabs):
-                nv, nu, nt, ns = slab.shape
+                nv, nu = slab.shape[:2]
                 sr, sc = self.shifts(j, k)
-                NVt, NUt, NTt, NSt = tiled_grid_shape(slab.shape, st.tile, sr, sc)
+                _, NUt, NTt, NSt = tiled_grid_shape(slab.shape, st.tile, sr, sc)
                 tabs = [
                     _axis_table(nv, V, NUt * NTt * NSt, U * T * S),
                     _axis_table(nu, U, NTt * NSt, T * S),

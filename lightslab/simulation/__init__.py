@@ -5,6 +5,12 @@ Units: YAML in mm/degrees; :class:`SimRig` joints in SI (m, rad); light-field ge
 (slabs, ``PinholeCamera`` translations) in mm. See ``_rig`` for the world API.
 """
 
+import os as _os
+
+# Offscreen rendering needs EGL, chosen when mujoco is first imported.
+_os.environ.setdefault("MUJOCO_GL", "egl")
+_os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
 from ._config import (
     CameraIntrinsics,
     ConfigError,
