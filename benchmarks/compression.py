@@ -42,7 +42,7 @@ from lightslab.compression import (  # noqa: E402
     mse,
     psnr_from_mse,
 )
-from lightslab.lightfield import LightField, RawSource, VQSource  # noqa: E402
+from lightslab.lightfield import LightField, RawSource  # noqa: E402
 
 
 def datasets_dir() -> Path:
@@ -105,29 +105,51 @@ def label(s: CompressionSettings) -> str:
 
 # -- random access ---------------------------------------------------------------------------
 @nb.njit(cache=True)
-def _ra_loop(fetch: Any, src: Any, q: Any) -> int:
+def _ra_loop(fetch: Any, src: Any, dims: Any, n: int, seed: int) -> np.uint32:
+    """``n`` fetches at uniformly random (k, iv, iu, row, col), drawn in the loop by
+    xorshift64 and multiply-shift (no memory traffic, no division); returns an xor."""
+    x = np.uint64(seed * 2 + 1)
     acc = np.uint32(0)
-    for i in range(q.shape[0]):
-        acc ^= fetch(src, q[i, 0], q[i, 1], q[i, 2], q[i, 3], q[i, 4])
-    return int(acc)
+    nsl = np.uint64(dims.shape[0])
+    a, b, c = np.uint64(13), np.uint64(7), np.uint64(17)
+    m16, s16, s32 = np.uint64(0xFFFF), np.uint64(16), np.uint64(32)
+    for _ in range(n):
+        x ^= x << a
+        x ^= x >> b
+        x ^= x << c
+        k = np.int64(((x & m16) * nsl) >> s16)
+        iv = np.int64((((x >> s16) & m16) * np.uint64(dims[k, 0])) >> s16)
+        iu = np.int64((((x >> s32) & m16) * np.uint64(dims[k, 1])) >> s16)
+        x ^= x << a
+        x ^= x >> b
+        x ^= x << c
+        r = np.int64(((x & m16) * np.uint64(dims[k, 2])) >> s16)
+        col = np.int64((((x >> s16) & m16) * np.uint64(dims[k, 3])) >> s16)
+        acc ^= fetch(src, k, iv, iu, r, col)
+    return acc
 
 
-def random_queries(lf: LightField | VQSource, n: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    ks = rng.integers(0, len(lf.slabs), n)
-    shapes = np.array([s.shape for s in lf.slabs])[ks]
-    cols = [ks] + [(rng.random(n) * shapes[:, i]).astype(np.int64) for i in range(4)]
-    return np.ascontiguousarray(np.stack(cols, axis=1).astype(np.int64))
+@nb.njit(parallel=True, cache=True)
+def _ra_parallel(fetch: Any, src: Any, dims: Any, n: int, threads: int) -> Any:
+    out = np.zeros(threads, np.uint32)
+    for t in nb.prange(threads):
+        out[t] = _ra_loop(fetch, src, dims, n // threads, t + 1)
+    return out
 
 
-def random_access_msps(source: Any, q: np.ndarray, repeats: int = 3) -> float:
-    _ra_loop(source.numba_fetch, source.numba_src, q[:10])  # compile
+def random_access_msps(source: Any, n: int, threads: int = 1, repeats: int = 3) -> float:
+    """Random-access decode throughput, M samples/s, on ``threads`` threads."""
+    dims = np.array([s.shape for s in source.slabs], dtype=np.int64)
+    _ra_parallel(source.numba_fetch, source.numba_src, dims, 1000, threads)  # compile
     best = math.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        _ra_loop(source.numba_fetch, source.numba_src, q)
+        if threads == 1:
+            _ra_loop(source.numba_fetch, source.numba_src, dims, n, 1)
+        else:
+            _ra_parallel(source.numba_fetch, source.numba_src, dims, n, threads)
         best = min(best, time.perf_counter() - t0)
-    return q.shape[0] / best / 1e6
+    return n / best / 1e6
 
 
 # -- rendering -------------------------------------------------------------------------------
@@ -276,8 +298,7 @@ def mode_list(name: str, quick: bool, full: bool) -> list[CompressionSettings]:
     if name == "lego":
         paper = [256, 1024] if quick else [256, 1024, 4096]
         ours: list[CompressionSettings] = [base.with_(mode="ordered", codebook=k)
-                                           for k in ([256, 1024] if quick else
-                                                     [256, 1024, 4096])]
+                                           for k in ([256, 1024] if quick else [256, 4096])]
         if not quick:
             ours.append(base.with_(mode="residual", codebook=1024, codebook2=64))
         if full:
@@ -288,7 +309,9 @@ def mode_list(name: str, quick: bool, full: bool) -> list[CompressionSettings]:
                      base.with_(mode="ordered", codebook=1024, shear="auto")]
     else:
         paper = [256, 1024]
-        ours = [base.with_(mode="ordered", codebook=k) for k in (256, 1024)]
+        ours = [base.with_(mode="ordered", codebook=1024)]
+        ours += [base.with_(mode="ordered", codebook=k, tile=(1, 1, 2, 2))  # 12-d, 2D tiles
+                 for k in ((1024,) if quick else (1024, 4096))]
         if not quick:
             ours.append(base.with_(mode="residual", codebook=1024, codebook2=64))
     return [base.with_(mode="paper", codebook=k) for k in paper] + ours
@@ -324,9 +347,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 ours.append((r, path))
             rows += [r for r, _ in ours] + peers
             # speeds: the paper-mode k=1024 file and our best-PSNR file, against raw
-            q = random_queries(lf, 4_000_000 if args.quick else 20_000_000)
+            n_q = 4_000_000 if args.quick else 20_000_000
+            threads = min(2, os.cpu_count() or 1)
             raw_src = RawSource.from_lightfield(lf)
-            raw_msps = random_access_msps(raw_src, q)
+            raw_msps = random_access_msps(raw_src, n_q)
+            raw_msps_mt = random_access_msps(raw_src, n_q, threads)
             cam = bench_camera(lf)
             try:
                 raw_ms = render_ms(lf, cam)
@@ -339,11 +364,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             picks[f"best: {best[0]['codec']}"] = best[1]
             for what, path in picks.items():
                 src = load_lfz(path)
-                msps = random_access_msps(src, q)
+                msps = random_access_msps(src, n_q)
+                msps_mt = random_access_msps(src, n_q, threads)
                 ms = render_ms(src, cam) if not math.isnan(raw_ms) else math.nan
                 speed.append({"dataset": name, "file": what, "random_access_msps": msps,
                               "raw_random_access_msps": raw_msps,
                               "random_access_vs_raw": msps / raw_msps,
+                              "threads": threads, "random_access_msps_mt": msps_mt,
+                              "raw_random_access_msps_mt": raw_msps_mt,
                               "render_ms": ms, "raw_render_ms": raw_ms,
                               "render_vs_raw": ms / raw_ms})
     result = {"rows": rows, "speed": speed, "wall_s": time.perf_counter() - t_start,
@@ -360,10 +388,12 @@ def print_tables(result: dict[str, Any]) -> None:
 
     print("\nSpeed (same run; ratios against raw samples through the same code)")
     print(f"{'data':7} {'file':34} {'RA M/s':>8} {'raw M/s':>8} {'RA/raw':>7} "
+          f"{'RA M/s mt':>10} {'raw mt':>7} "
           f"{'render ms':>10} {'raw ms':>8} {'ms/raw':>7}")
     for s in result["speed"]:
         print(f"{s['dataset']:7} {s['file'][:34]:34} {s['random_access_msps']:8.0f} "
               f"{s['raw_random_access_msps']:8.0f} {s['random_access_vs_raw']:7.2f} "
+              f"{s['random_access_msps_mt']:10.0f} {s['raw_random_access_msps_mt']:7.0f} "
               f"{f(s['render_ms'], '10.1f')} {f(s['raw_render_ms'], '8.1f')} "
               f"{f(s['render_vs_raw'], '7.2f')}")
     print("\nRate-distortion (PSNR over all RGB samples; peers interpolated at the same ratio)")

@@ -20,8 +20,7 @@ from rich.console import Console
 from rich.table import Table
 
 from lightslab.lightfield import AnalyticScene, LightField, PinholeCamera, four_slab_box, look_at
-from lightslab.viewer import render_camera
-from lightslab.viewer import render_camera_numpy
+from lightslab.viewer import render_camera, render_camera_numpy
 
 CACHE = Path(os.environ.get("LIGHTSLAB_BENCH_CACHE", "out/bench/cache"))
 

@@ -111,6 +111,33 @@ def test_round_trip_and_random_access(tmp_path: Path, mode: str) -> None:
     assert np.array_equal(got, want)
 
 
+@pytest.mark.parametrize(("mode", "tile", "shear"), [
+    ("ordered", (1, 3, 3, 2), None),   # tables (non-power-of-two tiles), one stage
+    ("residual", (2, 1, 3, 2), None),  # tables, two stages
+    ("paper", (2, 2, 2, 2), 1.0),      # sheared tiles, one stage
+])
+def test_every_fetch_kind_matches_decode(tmp_path: Path, mode: str, tile: Any,
+                                         shear: float | None) -> None:
+    lf = synthetic_lf(nv=3, nu=5, nt=13, ns=11)
+    res = compress_lightfield(lf, tmp_path / "t.lfz", FAST.with_(mode=mode, tile=tile,
+                                                                  shear=shear))
+    src = load_lfz(res.path)
+    name = src.numba_fetch.py_func.__name__
+    assert name == ("fetch_vq_multi" if mode == "residual" else "fetch_vq")
+    # decode independently of the fetch: sum of codewords, untiled with numpy
+    from lightslab.compression._tiles import crop_grid, tiles_to_grid
+
+    total = np.zeros((3, 5, 13, 11, 3), np.int64)
+    for j, stg in enumerate(src.stages):
+        sr, sc = src.shifts(j, 0)
+        g = stg.indices[0]
+        grid = tiles_to_grid(stg.codebook[g.ravel()].astype(np.int64), stg.tile, g.shape)
+        total += crop_grid(grid, (3, 5, 13, 11), sr, sc)
+    want = np.clip(total, 0, 255).astype(np.uint8)
+    assert np.array_equal(src.decode_slab(0), want)
+    assert psnr(lf, src) > 20.0
+
+
 def test_round_trip_psnr_equals_benchmark_figure(tmp_path: Path) -> None:
     bench = load_benchmark()
     lf = synthetic_lf()

@@ -113,7 +113,7 @@ def test_kernel_matches_numpy_reference() -> None:
 def test_uv_view_at_grid_points_reproduces_stored_images() -> None:
     rng = np.random.default_rng(0)
     slab = slab_pair(5, 24)
-    samples = rng.integers(0, 256, slab.shape + (3,), dtype=np.uint8)
+    samples = rng.integers(0, 256, (*slab.shape, 3), dtype=np.uint8)
     lf = LightField([slab], [samples])
     for mode in ("nearest", "uv", "uvst"):
         assert np.array_equal(render_uv_view(lf, 2, 3, 0, mode), samples[2, 3])
@@ -125,7 +125,7 @@ def test_uv_view_at_grid_points_reproduces_stored_images() -> None:
 def test_synthetic_aperture_averages_uv_samples() -> None:
     rng = np.random.default_rng(1)
     slab = slab_pair(5, 16)
-    samples = rng.integers(0, 256, slab.shape + (3,), dtype=np.uint8)
+    samples = rng.integers(0, 256, (*slab.shape, 3), dtype=np.uint8)
     lf = LightField([slab], [samples])
     img = render_uv_view(lf, 2, 2, 0, "nearest", aperture=3).astype(float)
     expect = samples[1:4, 1:4].astype(float).mean(axis=(0, 1))
@@ -155,7 +155,7 @@ def test_disparity_refocuses_on_a_plane_off_the_st_plane() -> None:
 
 def test_background_and_no_nan_when_camera_sees_nothing() -> None:
     slab = slab_pair(4, 16)
-    lf = LightField([slab], [np.full(slab.shape + (3,), 200, np.uint8)], background_rgb=(1, 2, 3))
+    lf = LightField([slab], [np.full((*slab.shape, 3), 200, np.uint8)], background_rgb=(1, 2, 3))
     for eye, target in (([0, 0, 10], [0, 0, 20]), ([0, 0, 2], [0, 0, -5]), ([5, 5, 5], [9, 9, 9])):
         cam = PinholeCamera(50, 50, 15.5, 15.5, 32, 32, look_at(eye, target))
         res = render_camera_full(lf, cam, "uvst")
@@ -165,7 +165,7 @@ def test_background_and_no_nan_when_camera_sees_nothing() -> None:
 
 def test_bad_render_arguments() -> None:
     slab = slab_pair(4, 16)
-    lf = LightField([slab], [np.zeros(slab.shape + (3,), np.uint8)])
+    lf = LightField([slab], [np.zeros((*slab.shape, 3), np.uint8)])
     with pytest.raises(RenderError, match="mode"):
         render_uv_view(lf, 0, 0, 0, "cubic")
     with pytest.raises(RenderError, match="outside"):

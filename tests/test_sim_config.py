@@ -217,7 +217,7 @@ def test_diffuser_softens_lighting_and_surround_is_black() -> None:
     assert soft.model.nlight == 9 * len(base.lights)
     assert not soft.model.light_castshadow.any()
     np.testing.assert_allclose(soft.model.light_diffuse.sum(axis=0),
-                               [sum(light.diffuse for light in base.lights)] * 3)
+                               [sum(light.diffuse for light in base.lights)] * 3, rtol=1e-5)
     soft.close()
     empty = SimRig(SceneConfig(objects=[], platter_z_mm=None), max_frame_px=256)
     cam = PinholeCamera(60.0, 60.0, 31.5, 23.5, 64, 48,

@@ -33,12 +33,16 @@ def cam_at(eye: tuple[float, float, float] = (0.0, -500.0, 0.0), fx: float = FX)
                          look_at(list(eye), [eye[0], 0.0, eye[2]], up=[0.0, 0.0, 1.0]))
 
 
+def effect(**params: Any) -> EffectConfig:
+    return EffectConfig.model_validate(params)
+
+
 def flat_scene(gray: float, effects: list[dict[str, Any]] | None = None) -> SceneConfig:
     """A self-lit grey wall filling the view (at y = 0)."""
     wall = ObjectConfig(kind="card", size_mm=(4000.0, 4000.0), rgba=(gray, gray, gray, 1.0),
                         emission=1.0, specular=0.0, on_turntable=False)
     return SceneConfig(objects=[wall], lights=[], surround=False, platter_z_mm=None, ambient=0.0,
-                       effects=[EffectConfig(**e) for e in effects or []])
+                       effects=[EffectConfig.model_validate(e) for e in effects or []])
 
 
 def disc(p: np.ndarray, radius_mm: float, facing: np.ndarray) -> ObjectConfig:
@@ -51,15 +55,15 @@ def marker_scene(points: np.ndarray, radius_mm: float, facing: np.ndarray,
                  effects: list[dict[str, Any]] | None = None) -> SceneConfig:
     return SceneConfig(objects=[disc(p, radius_mm, facing) for p in points], lights=[],
                        surround=False, platter_z_mm=None, ambient=0.0,
-                       effects=[EffectConfig(**e) for e in effects or []])
+                       effects=[EffectConfig.model_validate(e) for e in effects or []])
 
 
 def blobs(img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per blob: centroid (x, y), variance along x and y (intensity weighted)."""
     g = img.astype(np.float64).mean(-1)
-    labels, n = ndimage.label(g > 0)
+    labels, n = ndimage.label(g > 0)  # type: ignore[misc]  # scipy stubs
     idx = range(1, n + 1)
-    c = np.array([(x, y) for y, x in ndimage.center_of_mass(g, labels, idx)])
+    c = np.asarray(ndimage.center_of_mass(g, labels, idx), dtype=np.float64)[:, ::-1]
     ys, xs = np.mgrid[0:g.shape[0], 0:g.shape[1]]
     var = []
     for k, (cx, cy) in zip(idx, c, strict=True):
@@ -230,7 +234,7 @@ def test_defocus_blur_grows_with_distance_from_focal_plane() -> None:
     objs = [disc(p, r, np.array([0.0, -1.0, 0.0])) for p, r in zip(pts, radii, strict=True)]
     base = dict(objects=objs, lights=[], surround=False, platter_z_mm=None, ambient=0.0)
     sharp = SimRig(SceneConfig(**base), max_frame_px=256).render(cam)  # type: ignore[arg-type]
-    dof = SimRig(SceneConfig(**base, effects=[EffectConfig(  # type: ignore[arg-type]
+    dof = SimRig(SceneConfig(**base, effects=[effect(  # type: ignore[arg-type]
         name="depth_of_field", aperture_mm=aperture, focus_mm=focus, samples=96)]),
         max_frame_px=256).render(cam)
     c0, vx0, vy0 = blobs(sharp)
@@ -272,7 +276,7 @@ def test_motion_blur_streaks_over_the_exposure() -> None:
 
 
 def settle_time(damping: float, step_m: float = 0.05, tol_m: float = 5e-4) -> float:
-    scene = SceneConfig(objects=[], lights=[], effects=[EffectConfig(
+    scene = SceneConfig(objects=[], lights=[], effects=[effect(
         name="servo_dynamics", kp_linear=2000.0, damping_linear=damping)])
     sim = SimRig(scene, max_frame_px=256)
     sim.set_joint_targets({"x": step_m})
@@ -301,7 +305,7 @@ def test_settle_time_lengthens_as_damping_falls() -> None:
 
 
 def test_servo_rings_and_camera_vibrates() -> None:
-    scene = SceneConfig(objects=[], lights=[], effects=[EffectConfig(
+    scene = SceneConfig(objects=[], lights=[], effects=[effect(
         name="servo_dynamics", kp_linear=2000.0, damping_linear=10.0)])
     sim = SimRig(scene, max_frame_px=256)
     sim.set_joint_targets({"x": 0.05})
@@ -315,7 +319,7 @@ def test_servo_rings_and_camera_vibrates() -> None:
 
 
 def test_backlash_stops_axis_width_apart_from_the_two_sides() -> None:
-    scene = SceneConfig(objects=[], lights=[], effects=[EffectConfig(
+    scene = SceneConfig(objects=[], lights=[], effects=[effect(
         name="backlash", width={"x": 2.0, "pan": 0.5})])
     sim = SimRig(scene, max_frame_px=256)
 
@@ -346,8 +350,8 @@ def test_flicker_scales_the_hub_lights() -> None:
     light = LightConfig(pos_mm=(0.0, -300.0, 0.0), target_mm=(0.0, 0.0, 0.0), diffuse=0.4,
                         specular=0.0)
     scene = SceneConfig(objects=[wall], lights=[light], surround=False, platter_z_mm=None,
-                        ambient=0.0, effects=[EffectConfig(name="flicker", amplitude=0.3,
-                                                           frequency_hz=1.0)])
+                        ambient=0.0, effects=[effect(name="flicker", amplitude=0.3,
+                                                     frequency_hz=1.0)])
     sim = SimRig(scene, max_frame_px=256)
     cam = cam_at()
     a = sim.render(cam).astype(np.float64)  # t = 0: scale 1

@@ -40,10 +40,10 @@ def marker_scene(points_mm: np.ndarray, radius_mm: float, facing: np.ndarray) ->
 def centroids(img: np.ndarray, n: int) -> np.ndarray:
     """Intensity-weighted centroids (x, y) of the n blobs, sorted to match by nearest."""
     g = img.astype(np.float64).mean(axis=-1)
-    labels, k = ndimage.label(g > 0)
+    labels, k = ndimage.label(g > 0)  # type: ignore[misc]  # scipy stubs
     assert k == n, f"expected {n} markers, found {k}"
     c = ndimage.center_of_mass(g, labels, range(1, k + 1))
-    return np.array([(x, y) for y, x in c])
+    return np.asarray(c, dtype=np.float64)[:, ::-1]
 
 
 def match(found: np.ndarray, want: np.ndarray) -> np.ndarray:

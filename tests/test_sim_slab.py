@@ -3,6 +3,7 @@ flying a slab: the viewer's novel view against MuJoCo's ground truth."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +31,9 @@ ST_CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 
 
 @pytest.fixture(scope="module")
-def default_rig() -> SimRig:
+def default_rig() -> Iterator[SimRig]:
     rig = SimRig(DEFAULT_SCENE, max_frame_px=256)
-    yield rig  # type: ignore[misc]
+    yield rig
     rig.close()
 
 
@@ -76,9 +77,10 @@ def test_rendered_st_corners_land_on_image_corners() -> None:
     for iv, iu in ((0, 0), (2, 2), (0, 2), (1, 1)):
         img = render_slab_image(rig, slab, iv, iu)
         g = img.astype(np.float64).mean(-1)
-        labels, n = ndimage.label(g > 0)
+        labels, n = ndimage.label(g > 0)  # type: ignore[misc]  # scipy stubs
         assert n == len(st_pts)
-        c = np.array([(x, y) for y, x in ndimage.center_of_mass(g, labels, range(1, n + 1))])
+        c = np.asarray(ndimage.center_of_mass(g, labels, range(1, n + 1)), dtype=np.float64)
+        c = c[:, ::-1]
         want = slab.st_to_index(st_pts)
         c = c[np.linalg.norm(c[:, None] - want[None], axis=-1).argmin(axis=0)]
         assert np.abs(c - want).max() < 0.1, (iu, iv, c - want)

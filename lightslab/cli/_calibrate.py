@@ -84,7 +84,7 @@ def intrinsics(
         spec = load_board(board)
         dets, errors = detect_images(images, spec)
         for e in errors:
-            console.print(f"[yellow]skipped:[/] {e}")
+            console.print(f"[yellow]skipped:[/] {e}", soft_wrap=True)
         if corners is not None:
             write_corners_vnl(corners, dets, failed=[e.split(":")[0] for e in errors])
         if not dets:
@@ -115,8 +115,8 @@ def intrinsics(
             )
         console.print(t)
         for w in res.warnings:
-            console.print(f"[yellow]warning:[/] {w}")
-        console.print(f"wrote [bold]{out}[/] and [bold]{plot_path}[/]")
+            console.print(f"[yellow]warning:[/] {w}", soft_wrap=True)
+        console.print(f"wrote [bold]{out}[/] and [bold]{plot_path}[/]", soft_wrap=True)
 
 
 def _load_captures(path: Path) -> list[dict[str, float | str]]:
@@ -179,7 +179,7 @@ def gantry(
                 try:
                     det = detect_corners(read_image(str(c["image"])), spec, source=str(c["image"]))
                 except DetectionError as exc:
-                    console.print(f"[yellow]skipped:[/] {exc}")
+                    console.print(f"[yellow]skipped:[/] {exc}", soft_wrap=True)
                     continue
                 pose = np.array(
                     [

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -20,7 +20,7 @@ from ._errors import user_errors
 console = Console(stderr=True)
 
 
-class ModeChoice(str, Enum):
+class ModeChoice(StrEnum):
     nearest = "nearest"
     uv = "uv"
     uvst = "uvst"

@@ -33,9 +33,16 @@ from ._source import RawSource, SampleSource, as_source, fetch_raw, pack_rgb, un
 
 __all__ += ["RawSource", "SampleSource", "as_source", "fetch_raw", "pack_rgb", "unpack_rgb"]
 
-from ._vq import VQSource, VQStage, fetch_vq, fetch_vq_multi
+from ._vq import (  # noqa: E402
+    VQSource,
+    VQStage,
+    fetch_vq,
+    fetch_vq2_pow2,
+    fetch_vq_multi,
+    fetch_vq_pow2,
+)
 
-__all__ += ["VQSource", "VQStage", "fetch_vq", "fetch_vq_multi"]
+__all__ += ["VQSource", "VQStage", "fetch_vq", "fetch_vq2_pow2", "fetch_vq_multi", "fetch_vq_pow2"]
 
 from ._analytic import AnalyticScene, four_slab_box
 

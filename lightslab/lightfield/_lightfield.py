@@ -36,7 +36,7 @@ class LightField:
             if tuple(arr.shape[:4]) != want or len(arr.shape) != 5:
                 raise GeometryError(
                     f"{slab.name}: samples have shape {tuple(arr.shape)}, but the slab's "
-                    f"sample counts need {want + ('C',)}"
+                    f"sample counts need {(*want, 'C')}"
                 )
 
     @property

@@ -27,7 +27,9 @@ add up to ``(tile_index << 16) | offset`` where ``offset`` indexes the tile's sa
 
 Numba layout (``numba_src``)
 ----------------------------
-* one stage: ``(idx, cb, tab, meta)`` with ``cb`` the packed RGB codebook, uint32
+* one stage, unsheared tiles of power-of-two sizes (the paper's case): ``(idx, cb, meta)``
+  and :func:`fetch_vq_pow2`: shifts and masks give the tile and the offset, then two loads;
+* one stage otherwise: ``(idx, cb, tab, meta)`` with ``cb`` the packed RGB codebook, uint32
   ``r | g << 8 | b << 16`` flattened ``(K * n)``, so a fetch is table lookups plus two loads
   (index, then codeword sample);
 * several stages: ``cb`` is int64 with 16-bit lanes ``(r + 1024) | (g + 1024) << 16 |
@@ -104,18 +106,72 @@ def _axis_table(n: int, size: int, stride_tiles: int, stride_off: int) -> NDArra
 
 
 @nb.njit(inline="always", cache=True)
+def fetch_vq_pow2(
+    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
+) -> np.uint32:
+    """One-stage VQ, unsheared power-of-two tiles: shifts and masks, then two loads.
+
+    ``meta[k] = (idx_offset, NUt, NTt, NSt, log2 V, log2 U, log2 T, log2 S)``.
+    """
+    idx, cb, meta = src
+    lv = meta[k, 4]
+    lu = meta[k, 5]
+    lt = meta[k, 6]
+    ls = meta[k, 7]
+    tile = (((iv >> lv) * meta[k, 1] + (iu >> lu)) * meta[k, 2] + (row >> lt)) * meta[k, 3] + (
+        col >> ls
+    )
+    off = (((((iv & ((1 << lv) - 1)) << lu) | (iu & ((1 << lu) - 1))) << lt
+            | (row & ((1 << lt) - 1))) << ls) | (col & ((1 << ls) - 1))
+    code = np.int64(idx[meta[k, 0] + tile])
+    return cb[(code << (lv + lu + lt + ls)) + off]
+
+
+@nb.njit(inline="always", cache=True)
+def _lanes_pow2(idx: Any, cb: Any, m: Any, iv: int, iu: int, row: int, col: int) -> np.int64:
+    lv = m[4]
+    lu = m[5]
+    lt = m[6]
+    ls = m[7]
+    tile = (((iv >> lv) * m[1] + (iu >> lu)) * m[2] + (row >> lt)) * m[3] + (col >> ls)
+    off = (((((iv & ((1 << lv) - 1)) << lu) | (iu & ((1 << lu) - 1))) << lt
+            | (row & ((1 << lt) - 1))) << ls) | (col & ((1 << ls) - 1))
+    code = np.int64(idx[m[0] + tile])
+    return cb[m[8] + (code << (lv + lu + lt + ls)) + off]
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vq2_pow2(
+    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
+) -> np.uint32:
+    """Two-stage residual VQ, unsheared power-of-two tiles: two (index, codeword) pairs,
+    lanes added, unbiased and clamped. ``meta`` rows as :func:`fetch_vq_pow2` plus the
+    stage's codebook offset; stage 2's rows follow stage 1's."""
+    idx, cb, meta = src
+    n = meta.shape[0] // 2
+    acc = _lanes_pow2(idx, cb, meta[k], iv, iu, row, col) + _lanes_pow2(
+        idx, cb, meta[n + k], iv, iu, row, col)
+    r = (acc & 0xFFFF) - 2 * 1024
+    g = ((acc >> 16) & 0xFFFF) - 2 * 1024
+    b = ((acc >> 32) & 0xFFFF) - 2 * 1024
+    r = min(max(r, 0), 255)
+    g = min(max(g, 0), 255)
+    b = min(max(b, 0), 255)
+    return np.uint32(r | (g << 8) | (b << 16))
+
+
+@nb.njit(inline="always", cache=True)
 def fetch_vq(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
     """One-stage VQ sample: table subscripting -> tile index -> codeword sample."""
     idx, cb, tab, meta = src
-    m = meta[k]
     a = (
-        tab[m[1] + iv]
-        + tab[m[2] + iu]
-        + tab[m[3] + row + tab[m[5] + iv]]
-        + tab[m[4] + col + tab[m[6] + iu]]
+        tab[meta[k, 1] + iv]
+        + tab[meta[k, 2] + iu]
+        + tab[meta[k, 3] + row + tab[meta[k, 5] + iv]]
+        + tab[meta[k, 4] + col + tab[meta[k, 6] + iu]]
     )
-    code = np.int64(idx[m[0] + (a >> 16)])
-    return cb[m[7] + code * m[8] + (a & 0xFFFF)]
+    code = np.int64(idx[meta[k, 0] + (a >> 16)])
+    return cb[meta[k, 7] + code * meta[k, 8] + (a & 0xFFFF)]
 
 
 @nb.njit(inline="always", cache=True)
@@ -126,15 +182,15 @@ def fetch_vq_multi(
     idx, cb, tab, meta, n_slabs = src
     acc = np.int64(0)
     for j in range(meta.shape[0] // n_slabs[0]):
-        m = meta[j * n_slabs[0] + k]
+        r = j * n_slabs[0] + k
         a = (
-            tab[m[1] + iv]
-            + tab[m[2] + iu]
-            + tab[m[3] + row + tab[m[5] + iv]]
-            + tab[m[4] + col + tab[m[6] + iu]]
+            tab[meta[r, 1] + iv]
+            + tab[meta[r, 2] + iu]
+            + tab[meta[r, 3] + row + tab[meta[r, 5] + iv]]
+            + tab[meta[r, 4] + col + tab[meta[r, 6] + iu]]
         )
-        code = np.int64(idx[m[0] + (a >> 16)])
-        acc += cb[m[7] + code * m[8] + (a & 0xFFFF)]
+        code = np.int64(idx[meta[r, 0] + (a >> 16)])
+        acc += cb[meta[r, 7] + code * meta[r, 8] + (a & 0xFFFF)]
     n = meta.shape[0] // n_slabs[0]
     bias = n * 1024
     r = (acc & 0xFFFF) - bias
@@ -267,10 +323,38 @@ class VQSource:
         idx = np.concatenate(idx_parts)
         tab = np.concatenate(tab_parts).astype(np.int64)
         cb = np.concatenate(cb_parts)
+        if single and self._pow2_unsheared:
+            st = self.stages[0]
+            logs = [int(t).bit_length() - 1 for t in st.tile]
+            m2 = np.zeros((n_slabs, 8), dtype=np.int64)
+            for k, slab in enumerate(self.slabs):
+                g = tiled_grid_shape(slab.shape, st.tile, *self.shifts(0, k))
+                m2[k] = (meta[k, 0], g[1], g[2], g[3], *logs)
+            return fetch_vq_pow2, (idx, cb.astype(np.uint32), m2)
+        if len(self.stages) == 2 and self._pow2_unsheared:
+            m3 = np.zeros((2 * n_slabs, 9), dtype=np.int64)
+            for j, st in enumerate(self.stages):
+                logs = [int(t).bit_length() - 1 for t in st.tile]
+                for k, slab in enumerate(self.slabs):
+                    g = tiled_grid_shape(slab.shape, st.tile, *self.shifts(j, k))
+                    r = j * n_slabs + k
+                    m3[r] = (meta[r, 0], g[1], g[2], g[3], *logs, meta[r, 7])
+            return fetch_vq2_pow2, (idx, cb.astype(np.int64), m3)
         if single:
             return fetch_vq, (idx, cb.astype(np.uint32), tab, meta)
         return fetch_vq_multi, (idx, cb.astype(np.int64), tab, meta,
                                 np.array([n_slabs], np.int64))
+
+    @property
+    def _pow2_unsheared(self) -> bool:
+        for j, st in enumerate(self.stages):
+            if any(t & (t - 1) for t in st.tile):
+                return False
+            for k in range(len(self.slabs)):
+                sr, sc = self.shifts(j, k)
+                if sr.any() or sc.any():
+                    return False
+        return True
 
     @property
     def numba_fetch(self) -> Any:

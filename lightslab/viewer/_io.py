@@ -31,7 +31,7 @@ def write_video(path: str | Path, frames: NDArray[np.uint8], fps: float = 15.0) 
             raise ValueError(f"{p}: writing .mp4 needs ffmpeg on PATH; use .gif instead")
         import subprocess
 
-        n, h, w, _ = frames.shape
+        _n, h, w, _ = frames.shape
         cmd = [
             "ffmpeg", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
             "-s", f"{w}x{h}", "-r", f"{fps}", "-i", "-", "-pix_fmt", "yuv420p",

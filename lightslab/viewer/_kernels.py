@@ -71,10 +71,10 @@ def _interp(
 ) -> None:
     """Add ``weight`` times the interpolated sample at (fu, fv, fc, fr) into ``acc``."""
     if mode == 0:
-        iu = _clampi(int(math.floor(fu + 0.5)), nu)
-        iv = _clampi(int(math.floor(fv + 0.5)), nv)
-        c = _clampi(int(math.floor(fc + dc * (iu - fu) + 0.5)), ns)
-        r = _clampi(int(math.floor(fr + dr * (iv - fv) + 0.5)), nt)
+        iu = _clampi(math.floor(fu + 0.5), nu)
+        iv = _clampi(math.floor(fv + 0.5), nv)
+        c = _clampi(math.floor(fc + dc * (iu - fu) + 0.5), ns)
+        r = _clampi(math.floor(fr + dr * (iv - fv) + 0.5), nt)
         _acc(fetch(src, k, iv, iu, r, c), weight, acc)
         return
     u0 = math.floor(fu)
@@ -95,8 +95,8 @@ def _interp(
             sc = fc + dc * (iu_raw - fu)
             sr = fr + dr * (iv_raw - fv)
             if mode == 1:
-                c = _clampi(int(math.floor(sc + 0.5)), ns)
-                r = _clampi(int(math.floor(sr + 0.5)), nt)
+                c = _clampi(math.floor(sc + 0.5), ns)
+                r = _clampi(math.floor(sr + 0.5), nt)
                 _acc(fetch(src, k, iv, iu, r, c), w_uv, acc)
             else:
                 c0f = math.floor(sc)
@@ -271,8 +271,8 @@ def _nearest_fast(
 ) -> np.uint32:
     return fetch(
         src, k,
-        _clampi(int(math.floor(fv + 0.5)), nv), _clampi(int(math.floor(fu + 0.5)), nu),
-        _clampi(int(math.floor(fr + 0.5)), nt), _clampi(int(math.floor(fc + 0.5)), ns),
+        _clampi(math.floor(fv + 0.5), nv), _clampi(math.floor(fu + 0.5), nu),
+        _clampi(math.floor(fr + 0.5), nt), _clampi(math.floor(fc + 0.5), ns),
     )
 
 
@@ -339,8 +339,8 @@ def _row_interval(P: np.ndarray, k: int, y: float, sig_u: float, W: int) -> tupl
         lo, hi = _clip(lo, hi, sig_s * (a + EDGE_EPS * as_), sig_s * (b + EDGE_EPS * bs))
     if hi < lo:
         return 0, -1
-    x0 = int(math.ceil(lo))
-    x1 = int(math.floor(hi))
+    x0 = math.ceil(lo)
+    x1 = math.floor(hi)
     if x0 < 0:
         x0 = 0
     if x1 > W - 1:
