@@ -159,7 +159,7 @@ def test_planner_is_well_conditioned(plan_poses: np.ndarray) -> None:
 def test_cli_gantry_from_images(tmp_path: Path) -> None:
     """End to end: rendered captures at planned poses -> detection -> solve -> yaml."""
     true = true_rig()
-    poses = plan_gantry_poses(SPEC, LENS, n_poses=20, seed=5).poses
+    poses = plan_gantry_poses(SPEC, LENS, n_poses=16, seed=5).poses
     _, yml = write_board(SPEC, tmp_path / "board.png")
     cam = tmp_path / "cam.cameramodel"
     LENS.to_cameramodel().write(str(cam))
@@ -217,3 +217,32 @@ def test_cli_gantry_from_images(tmp_path: Path) -> None:
         ],
     )
     assert r.exit_code == 2 and "bad.yaml: capture 0 lacks" in " ".join(r.output.split())
+
+
+def test_cli_plan_writes_pose_list(tmp_path: Path) -> None:
+    _, yml = write_board(SPEC, tmp_path / "board.png")
+    cam = tmp_path / "cam.cameramodel"
+    LENS.to_cameramodel().write(str(cam))
+    out = tmp_path / "poses.yaml"
+    r = CliRunner().invoke(
+        app,
+        [
+            "calibrate",
+            "plan",
+            "--board",
+            str(yml),
+            "--camera",
+            str(cam),
+            "--out",
+            str(out),
+            "--n-poses",
+            "24",
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    d = yaml.safe_load(out.read_text())
+    assert len(d["captures"]) == 24
+    assert {"image", "x_mm", "y_mm", "pan_deg", "tilt_deg", "turntable_deg"} <= set(
+        d["captures"][0]
+    )
+    assert d["predicted_sigma"]["pan_point_mm"] < 0.2

@@ -19,7 +19,9 @@ encoders, so there are no zero-offset parameters.
 
 **Gantry frame** (what slabs and the daemon use): origin at the centre of projection at
 home, x along the x axis, z normal to the plane of the two linear axes on the side the
-camera looks at, y = z × x (for the sim rig: x right, y up... as the axes are, z forward).
+home camera looks at, y = z × x (in the plane of the axes). ``T_gantry_cam(poses)`` is
+then the ``T_world_cam`` that :func:`lightslab.calibration.build_keystone_map` takes for a
+slab given in the gantry frame.
 """
 
 from __future__ import annotations

@@ -57,9 +57,11 @@ _CV_INTERP = {
 }
 
 #: Per filter: use the exact float64 path (True) or cv2.remap on precomputed fixed-point
-#: maps (False). Measured (benchmarks/calibration.py, 640x480 -> 256x256): the 1/32 px
-#: quantisation costs bilinear/bicubic/lanczos4 < 0.01 dB against the ~35-50 dB of the
-#: reprojection itself, at 5-20x the speed, so cv2 is the default; nearest is identical.
+#: maps (False). Measured (benchmarks/calibration.py, 640x480 -> 256x256): cv2's 1/32 px
+#: positions differ from the exact path by 52-57 dB PSNR, changing the reprojection's own
+#: PSNR (24-44 dB against the true st image) by <= 0.06 dB, while the numba float64 path
+#: is 7-20x slower (bilinear 16-25 ms vs ~1 ms); nearest uses rounded integer maps and is
+#: identical. So cv2 everywhere; ``exact=True`` remains for reference measurements.
 DEFAULT_EXACT: dict[str, bool] = {
     "nearest": False,
     "bilinear": False,
@@ -130,7 +132,7 @@ def _grid_rays(slab: LightSlab, T_world_cam: F64, k_col: int = 1, k_row: int = 1
 
 
 def _rays_to_pixels(lens: LensModel, p: F64) -> tuple[F64, NDArray[np.bool_]]:
-    norm = np.linalg.norm(p, axis=-1)
+    norm = np.sqrt(np.einsum("...i,...i->...", p, p))
     front = p[..., 2] > 1e-12 * norm
     pp = np.where(front[..., None], p, np.array([0.0, 0.0, 1.0]))
     if lens.is_pinhole:
@@ -269,8 +271,10 @@ def build_keystone_map(slab: LightSlab, T_world_cam: F64, lens: LensModel) -> Ke
         )
     # Footprint of one st cell in camera pixels along col and row (max over valid cells):
     # sets the area filter's supersampling.
-    dq_c = np.linalg.norm(np.diff(q, axis=1), axis=-1)
-    dq_r = np.linalg.norm(np.diff(q, axis=0), axis=-1)
+    dc = np.diff(q, axis=1)
+    dr = np.diff(q, axis=0)
+    dq_c = np.hypot(dc[..., 0], dc[..., 1])
+    dq_r = np.hypot(dr[..., 0], dr[..., 1])
     ok_c = inside[:, 1:] & inside[:, :-1]
     ok_r = inside[1:, :] & inside[:-1, :]
     fc = float(dq_c[ok_c].max()) if ok_c.any() else 1.0

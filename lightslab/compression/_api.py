@@ -162,13 +162,14 @@ def decompress(path: str | Path) -> LightField:
 
 # -- --target-ratio -----------------------------------------------------------------------------
 def candidate_settings(base: CompressionSettings) -> list[CompressionSettings]:
-    """The ladder ``--target-ratio`` searches: our best modes over codebook sizes, small
-    to large (each larger setting costs bytes and gains PSNR)."""
-    out = []
-    for k in (256, 1024, 4096, 16384):
-        out.append(base.with_(mode="ycc", codebook=k))
-    for k1, k2 in ((256, 256), (1024, 256), (4096, 256), (4096, 1024)):
-        out.append(base.with_(mode="residual", codebook=k1, codebook2=k2))
+    """The ladder ``--target-ratio`` searches: ordered single-stage VQ on 4D (2x2x2x2) and
+    2D (1x1x2x2) tiles over codebook sizes, and two-stage residual VQ (the best measured
+    rate-distortion; see benchmarks/compression.py)."""
+    out = [base.with_(mode="ordered", tile=(2, 2, 2, 2), codebook=k)
+           for k in (256, 1024, 4096, 16384)]
+    out += [base.with_(mode="ordered", tile=(1, 1, 2, 2), codebook=k) for k in (1024, 4096)]
+    out += [base.with_(mode="residual", tile=(2, 2, 2, 2), codebook=k1, codebook2=k2)
+            for k1, k2 in ((256, 16), (1024, 64), (4096, 256))]
     return out
 
 

@@ -36,9 +36,14 @@ _YCC_WEIGHT = np.sqrt((_YCC_TO_RGB**2).sum(axis=0))
 
 
 def _faiss() -> Any:
+    """faiss on both cores by default; ``LIGHTSLAB_FAISS_THREADS`` overrides (results do
+    not depend on it: assignment is exact and centroid sums run in point order)."""
+    import os
+
     import faiss
 
-    faiss.omp_set_num_threads(max(1, min(2, faiss.omp_get_max_threads())))
+    want = int(os.environ.get("LIGHTSLAB_FAISS_THREADS", "2"))
+    faiss.omp_set_num_threads(max(1, min(want, os.cpu_count() or 1)))
     return faiss
 
 

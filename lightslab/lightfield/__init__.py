@@ -29,9 +29,18 @@ __all__ = [
     "slab_pixel_map",
 ]
 
-from ._source import RawSource, SampleSource, as_source, fetch_raw, pack_rgb, unpack_rgb
+from ._source import (
+    RawSource,
+    SampleSource,
+    as_source,
+    fetch_raw,
+    fetch_tagged,
+    pack_rgb,
+    tagged_src,
+    unpack_rgb,
+)
 
-__all__ += ["RawSource", "SampleSource", "as_source", "fetch_raw", "pack_rgb", "unpack_rgb"]
+__all__ += ["RawSource", "SampleSource", "as_source", "fetch_raw", "fetch_tagged", "pack_rgb", "tagged_src", "unpack_rgb"]
 
 from ._vq import (  # noqa: E402
     VQSource,

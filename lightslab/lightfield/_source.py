@@ -16,6 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numba as nb
 import numpy as np
+from numba.extending import overload
 from numpy.typing import NDArray
 
 from ._lightfield import LightField
@@ -51,23 +52,38 @@ def unpack_rgb(packed: NDArray[np.uint32]) -> NDArray[np.uint8]:
     return np.stack([(p >> s) & 0xFF for s in (0, 8, 16)], axis=-1).astype(np.uint8)
 
 
+TILE = 4  # st tile edge: a 4 x 4 tile of packed RGB is one 64-byte cache line
+
+
 @nb.njit(inline="always", cache=True)
 def fetch_raw(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
     buf, meta = src
     off = meta[k, 0]
     nu = meta[k, 1]
-    nt = meta[k, 3]
-    ns = meta[k, 4]
+    image_stride = meta[k, 5]
+    tiles_per_row = meta[k, 6]
+    tile = (row >> 2) * tiles_per_row + (col >> 2)
     # Unsigned index: skips numba's negative-index wraparound on the hot path.
-    return buf[np.uintp(off + ((iv * nu + iu) * nt + row) * ns + col)]
+    return buf[np.uintp(off + (iv * nu + iu) * image_stride + (tile << 4) + ((row & 3) << 2) + (col & 3))]
+
+
+def tile_images(packed: NDArray[np.uint32]) -> NDArray[np.uint32]:
+    """(NV, NU, NT, NS) packed -> flat, each st image as 4 x 4 tiles (edge-padded)."""
+    nv, nu, nt, ns = packed.shape
+    nt4, ns4 = -(-nt // TILE), -(-ns // TILE)
+    if (nt4 * TILE, ns4 * TILE) != (nt, ns):
+        packed = np.pad(packed, ((0, 0), (0, 0), (0, nt4 * TILE - nt), (0, ns4 * TILE - ns)), mode="edge")
+    tiles = packed.reshape(nv, nu, nt4, TILE, ns4, TILE).transpose(0, 1, 2, 4, 3, 5)
+    return np.ascontiguousarray(tiles).reshape(-1)
 
 
 @dataclass(frozen=True)
 class RawSource:
     """Uncompressed samples of every slab in one flat packed-RGB buffer.
 
-    ``meta[k] = (offset, NU, NV, NT, NS)`` (int64); sample ``(k, iv, iu, row, col)`` is
-    ``buf[offset + ((iv * NU + iu) * NT + row) * NS + col]``.
+    ``meta[k] = (offset, NU, NV, NT, NS, image_stride, tiles_per_row)`` (int64). Each st
+    image is stored as 4 x 4 tiles (one cache line each, edges padded), so a bilinear st
+    footprint usually touches one or two lines instead of two or more.
     """
 
     slabs: list[LightSlab]
@@ -85,18 +101,20 @@ class RawSource:
 
     @classmethod
     def from_lightfield(cls, lf: LightField) -> RawSource:
-        sizes = [int(np.prod(s.shape)) for s in lf.slabs]
-        buf = np.empty(sum(sizes), dtype=np.uint32)
-        meta = np.zeros((len(lf.slabs), 5), dtype=np.int64)
+        parts = []
+        meta = np.zeros((len(lf.slabs), 7), dtype=np.int64)
         off = 0
-        for k, (slab, n) in enumerate(zip(lf.slabs, sizes, strict=True)):
+        for k, slab in enumerate(lf.slabs):
             arr = lf.sample_array(k)
             if arr.shape[-1] < 3:
                 arr = np.repeat(arr[..., :1], 3, axis=-1)
-            buf[off : off + n] = pack_rgb(arr[..., :3]).reshape(-1)
+            flat = tile_images(pack_rgb(arr[..., :3]))
             nv, nu, nt, ns = slab.shape
-            meta[k] = (off, nu, nv, nt, ns)
-            off += n
+            ns4, nt4 = -(-ns // TILE), -(-nt // TILE)
+            meta[k] = (off, nu, nv, nt, ns, nt4 * ns4 * TILE * TILE, ns4)
+            parts.append(flat)
+            off += flat.size
+        buf = np.concatenate(parts) if parts else np.zeros(0, np.uint32)
         return cls(list(lf.slabs), tuple(lf.background_rgb), buf, meta)  # type: ignore[arg-type]
 
 
@@ -109,3 +127,41 @@ def as_source(obj: LightField | SampleSource) -> SampleSource:
             obj.__dict__["_raw_source"] = cached
         return cached
     return obj
+
+
+# -- kind dispatch that survives numba's on-disk cache ---------------------------------------
+# Passing ``fetch`` itself as a kernel argument defeats ``cache=True`` (a dispatcher's type
+# differs in every process). Instead the kind is a record field name in a one-element header
+# array, ``(header, *src)``; an overload picks the registered fetch at compile time.
+_FETCHERS: dict[str, Any] = {}
+
+
+def fetch_tag(fetch: Any) -> str:
+    return f"{fetch.py_func.__module__}.{fetch.py_func.__qualname__}"
+
+
+def tagged_src(source: SampleSource) -> tuple[Any, ...]:
+    """``(header, *source.numba_src)`` for kernels that call :func:`fetch_tagged` (flat:
+    parallel kernels take tuples of arrays, not nested tuples)."""
+    fetch = source.numba_fetch
+    tag = fetch_tag(fetch)
+    _FETCHERS[tag] = fetch
+    header = np.zeros(1, dtype=np.dtype([(tag, np.int64)], align=True))
+    return (header, *source.numba_src)
+
+
+def fetch_tagged(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    """Python-level fallback; in compiled code the overload below is used."""
+    tag = src[0].dtype.names[0]
+    return _FETCHERS[tag].py_func(src[1:], k, iv, iu, row, col)
+
+
+@overload(fetch_tagged, inline="always")
+def _fetch_tagged_impl(src, k, iv, iu, row, col):  # type: ignore[no-untyped-def]  # noqa: ANN001
+    tag = next(iter(src.types[0].dtype.fields))
+    fn = _FETCHERS[tag]
+
+    def impl(src, k, iv, iu, row, col):  # type: ignore[no-untyped-def]
+        return fn(src[1:], k, iv, iu, row, col)
+
+    return impl

@@ -1,6 +1,6 @@
 """Compiled resampling kernels (paper section 5, step 2), parallel over image rows.
 
-Every kernel takes a sample source's ``fetch(src, k, iv, iu, row, col) -> uint32`` (see
+Every kernel takes a sample source's ``fetch_tagged(src, k, iv, iu, row, col) -> uint32`` (see
 ``lightslab.lightfield._source``), so raw and vector-quantised slabs share one code path,
 specialised and inlined per source kind by numba.
 
@@ -25,6 +25,8 @@ from typing import Any
 
 import numba as nb
 import numpy as np
+
+from lightslab.lightfield import fetch_tagged
 
 # Layout of the per-slab parameter rows (float64), filled by ``_params.slab_params``.
 P_AUV, P_AST, P_G, P_AST_SIGN, P_CULLED = 0, 9, 18, 21, 22
@@ -52,7 +54,6 @@ def _acc(p: np.uint32, w: float, acc: np.ndarray) -> None:
 
 @nb.njit(cache=True)
 def _interp(
-    fetch: Any,
     src: Any,
     k: int,
     fu: float,
@@ -75,7 +76,7 @@ def _interp(
         iv = _clampi(math.floor(fv + 0.5), nv)
         c = _clampi(math.floor(fc + dc * (iu - fu) + 0.5), ns)
         r = _clampi(math.floor(fr + dr * (iv - fv) + 0.5), nt)
-        _acc(fetch(src, k, iv, iu, r, c), weight, acc)
+        _acc(fetch_tagged(src, k, iv, iu, r, c), weight, acc)
         return
     u0 = math.floor(fu)
     v0 = math.floor(fv)
@@ -97,7 +98,7 @@ def _interp(
             if mode == 1:
                 c = _clampi(math.floor(sc + 0.5), ns)
                 r = _clampi(math.floor(sr + 0.5), nt)
-                _acc(fetch(src, k, iv, iu, r, c), w_uv, acc)
+                _acc(fetch_tagged(src, k, iv, iu, r, c), w_uv, acc)
             else:
                 c0f = math.floor(sc)
                 r0f = math.floor(sr)
@@ -107,15 +108,14 @@ def _interp(
                 c1 = _clampi(int(c0f) + 1, ns)
                 r0 = _clampi(int(r0f), nt)
                 r1 = _clampi(int(r0f) + 1, nt)
-                _acc(fetch(src, k, iv, iu, r0, c0), w_uv * (1.0 - ws) * (1.0 - wt), acc)
-                _acc(fetch(src, k, iv, iu, r0, c1), w_uv * ws * (1.0 - wt), acc)
-                _acc(fetch(src, k, iv, iu, r1, c0), w_uv * (1.0 - ws) * wt, acc)
-                _acc(fetch(src, k, iv, iu, r1, c1), w_uv * ws * wt, acc)
+                _acc(fetch_tagged(src, k, iv, iu, r0, c0), w_uv * (1.0 - ws) * (1.0 - wt), acc)
+                _acc(fetch_tagged(src, k, iv, iu, r0, c1), w_uv * ws * (1.0 - wt), acc)
+                _acc(fetch_tagged(src, k, iv, iu, r1, c0), w_uv * (1.0 - ws) * wt, acc)
+                _acc(fetch_tagged(src, k, iv, iu, r1, c1), w_uv * ws * wt, acc)
 
 
 @nb.njit(cache=True)
 def _sample(
-    fetch: Any,
     src: Any,
     P: np.ndarray,
     k: int,
@@ -138,7 +138,7 @@ def _sample(
     acc[1] = 0.0
     acc[2] = 0.0
     if aperture <= 1:
-        _interp(fetch, src, k, fu, fv, fc, fr, nu, nv, ns, nt, mode, dc, dr, 1.0, acc)
+        _interp(src, k, fu, fv, fc, fr, nu, nv, ns, nt, mode, dc, dr, 1.0, acc)
         return
     half = 0.5 * (aperture - 1)
     count = 0
@@ -154,7 +154,7 @@ def _sample(
                 continue
             count += 1
     if count == 0:
-        _interp(fetch, src, k, fu, fv, fc, fr, nu, nv, ns, nt, mode, dc, dr, 1.0, acc)
+        _interp(src, k, fu, fv, fc, fr, nu, nv, ns, nt, mode, dc, dr, 1.0, acc)
         return
     w = 1.0 / count
     for a in range(aperture):
@@ -169,7 +169,7 @@ def _sample(
                 continue
             # Looking up from a uv offset keeps the focal plane: shift st the same way.
             _interp(
-                fetch, src, k, gu, gv, fc + dc * ou, fr + dr * ov,
+                src, k, gu, gv, fc + dc * ou, fr + dr * ov,
                 nu, nv, ns, nt, mode, dc, dr, w, acc,
             )
 
@@ -221,7 +221,7 @@ def _bilinear_weights(
 
 @nb.njit(inline="always", cache=True)
 def _uvst_fast(
-    fetch: Any, src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
+    src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
     nu: int, nv: int, ns: int, nt: int,
 ) -> np.uint32:
     """Quadrilinear lookup with the focal plane on st and a pinhole aperture: the st
@@ -241,23 +241,23 @@ def _uvst_fast(
     r1 = _clampi(int(r0f) + 1, nt)
     s00, s10, s01, s11 = _bilinear_weights(fc - c0f, fr - r0f)
     q00 = _blend4(
-        fetch(src, k, iv0, iu0, r0, c0), fetch(src, k, iv0, iu0, r0, c1),
-        fetch(src, k, iv0, iu0, r1, c0), fetch(src, k, iv0, iu0, r1, c1),
+        fetch_tagged(src, k, iv0, iu0, r0, c0), fetch_tagged(src, k, iv0, iu0, r0, c1),
+        fetch_tagged(src, k, iv0, iu0, r1, c0), fetch_tagged(src, k, iv0, iu0, r1, c1),
         s00, s10, s01, s11,
     )
     q10 = _blend4(
-        fetch(src, k, iv0, iu1, r0, c0), fetch(src, k, iv0, iu1, r0, c1),
-        fetch(src, k, iv0, iu1, r1, c0), fetch(src, k, iv0, iu1, r1, c1),
+        fetch_tagged(src, k, iv0, iu1, r0, c0), fetch_tagged(src, k, iv0, iu1, r0, c1),
+        fetch_tagged(src, k, iv0, iu1, r1, c0), fetch_tagged(src, k, iv0, iu1, r1, c1),
         s00, s10, s01, s11,
     )
     q01 = _blend4(
-        fetch(src, k, iv1, iu0, r0, c0), fetch(src, k, iv1, iu0, r0, c1),
-        fetch(src, k, iv1, iu0, r1, c0), fetch(src, k, iv1, iu0, r1, c1),
+        fetch_tagged(src, k, iv1, iu0, r0, c0), fetch_tagged(src, k, iv1, iu0, r0, c1),
+        fetch_tagged(src, k, iv1, iu0, r1, c0), fetch_tagged(src, k, iv1, iu0, r1, c1),
         s00, s10, s01, s11,
     )
     q11 = _blend4(
-        fetch(src, k, iv1, iu1, r0, c0), fetch(src, k, iv1, iu1, r0, c1),
-        fetch(src, k, iv1, iu1, r1, c0), fetch(src, k, iv1, iu1, r1, c1),
+        fetch_tagged(src, k, iv1, iu1, r0, c0), fetch_tagged(src, k, iv1, iu1, r0, c1),
+        fetch_tagged(src, k, iv1, iu1, r1, c0), fetch_tagged(src, k, iv1, iu1, r1, c1),
         s00, s10, s01, s11,
     )
     u00, u10, u01, u11 = _bilinear_weights(fu - u0f, fv - v0f)
@@ -266,10 +266,10 @@ def _uvst_fast(
 
 @nb.njit(inline="always", cache=True)
 def _nearest_fast(
-    fetch: Any, src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
+    src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
     nu: int, nv: int, ns: int, nt: int,
 ) -> np.uint32:
-    return fetch(
+    return fetch_tagged(
         src, k,
         _clampi(math.floor(fv + 0.5), nv), _clampi(math.floor(fu + 0.5), nu),
         _clampi(math.floor(fr + 0.5), nt), _clampi(math.floor(fc + 0.5), ns),
@@ -363,7 +363,6 @@ def _margin(P: np.ndarray, k: int, x: float, y: float) -> float:
 
 @nb.njit(parallel=True, cache=True)
 def render_camera_kernel(
-    fetch: Any,
     src: Any,
     P: np.ndarray,
     out: np.ndarray,
@@ -414,22 +413,21 @@ def render_camera_kernel(
             fr = t * P[k, P_STAFF + 2] + P[k, P_STAFF + 3]
             if fast == 2:
                 _store_packed(out, y, x, _uvst_fast(
-                    fetch, src, k, fu, fv, fc, fr,
+                    src, k, fu, fv, fc, fr,
                     int(P[k, P_N]), int(P[k, P_N + 1]), int(P[k, P_N + 2]), int(P[k, P_N + 3]),
                 ))
             elif fast == 0:
                 _store_packed(out, y, x, _nearest_fast(
-                    fetch, src, k, fu, fv, fc, fr,
+                    src, k, fu, fv, fc, fr,
                     int(P[k, P_N]), int(P[k, P_N + 1]), int(P[k, P_N + 2]), int(P[k, P_N + 3]),
                 ))
             else:
-                _sample(fetch, src, P, k, fu, fv, fc, fr, mode, disparity, aperture, acc)
+                _sample(src, P, k, fu, fv, fc, fr, mode, disparity, aperture, acc)
                 _store(out, y, x, acc)
 
 
 @nb.njit(parallel=True, cache=True)
 def render_grid_kernel(
-    fetch: Any,
     src: Any,
     P: np.ndarray,
     k: int,
@@ -446,5 +444,5 @@ def render_grid_kernel(
     for r in nb.prange(H):
         acc = np.zeros(3, dtype=np.float32)
         for c in range(W):
-            _sample(fetch, src, P, k, fu, fv, float(c), float(r), mode, disparity, aperture, acc)
+            _sample(src, P, k, fu, fv, float(c), float(r), mode, disparity, aperture, acc)
             _store(out, r, c, acc)

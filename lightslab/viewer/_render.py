@@ -21,6 +21,7 @@ from lightslab.lightfield import (
     SampleSource,
     as_source,
     slab_pixel_map,
+    tagged_src,
 )
 
 from . import _kernels as kn
@@ -100,7 +101,7 @@ def render_camera_full(
     coverage = np.empty((camera.height, camera.width), dtype=np.int32)
     bg = np.asarray(background_rgb or source.background_rgb, dtype=np.uint8)
     kn.render_camera_kernel(
-        source.numba_fetch, source.numba_src, P, out, mode_id, float(disparity),
+        tagged_src(source), P, out, mode_id, float(disparity),
         int(aperture), bg, coverage,
     )
     return RenderResult(out, coverage)
@@ -148,7 +149,7 @@ def render_uv_view(
     P = slab_params(source.slabs, None)
     out = np.empty((nt, ns, 3), dtype=np.uint8)
     kn.render_grid_kernel(
-        source.numba_fetch, source.numba_src, P, slab, float(col), float(row), out, mode_id,
+        tagged_src(source), P, slab, float(col), float(row), out, mode_id,
         float(disparity), int(aperture),
     )
     return out
