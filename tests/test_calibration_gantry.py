@@ -159,7 +159,7 @@ def test_planner_is_well_conditioned(plan_poses: np.ndarray) -> None:
 def test_cli_gantry_from_images(tmp_path: Path) -> None:
     """End to end: rendered captures at planned poses -> detection -> solve -> yaml."""
     true = true_rig()
-    poses = plan_gantry_poses(SPEC, LENS, n_poses=16, seed=5).poses
+    poses = plan_gantry_poses(SPEC, LENS, n_poses=18, seed=5).poses
     _, yml = write_board(SPEC, tmp_path / "board.png")
     cam = tmp_path / "cam.cameramodel"
     LENS.to_cameramodel().write(str(cam))

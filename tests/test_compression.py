@@ -111,19 +111,23 @@ def test_round_trip_and_random_access(tmp_path: Path, mode: str) -> None:
     assert np.array_equal(got, want)
 
 
-@pytest.mark.parametrize(("mode", "tile", "shear"), [
-    ("ordered", (1, 3, 3, 2), None),   # tables (non-power-of-two tiles), one stage
-    ("residual", (2, 1, 3, 2), None),  # tables, two stages
-    ("paper", (2, 2, 2, 2), 1.0),      # sheared tiles, one stage
+@pytest.mark.parametrize(("mode", "tile", "shear", "kind"), [
+    ("ordered", (1, 3, 3, 2), None, "fetch_vq"),         # tables (non-power-of-two tiles)
+    ("residual", (2, 1, 3, 2), None, "fetch_vq_multi"),  # tables, two stages
+    ("paper", (2, 2, 2, 2), 1.0, "fetch_vq"),            # sheared tiles
+    ("residual", (2, 2, 2, 2), 1.0, "fetch_vq_multi"),   # sheared, two stages
+    ("ordered", (1, 1, 2, 2), None, "fetch_vq_pow2"),    # shifts and masks
+    ("residual", (1, 2, 4, 2), None, "fetch_vq2_pow2"),
+    ("paper", (2, 2, 2, 2), None, "fetch_vq_2222"),      # the paper's tiles
+    ("residual", (2, 2, 2, 2), None, "fetch_vq2_2222"),
 ])
 def test_every_fetch_kind_matches_decode(tmp_path: Path, mode: str, tile: Any,
-                                         shear: float | None) -> None:
+                                         shear: float | None, kind: str) -> None:
     lf = synthetic_lf(nv=3, nu=5, nt=13, ns=11)
     res = compress_lightfield(lf, tmp_path / "t.lfz", FAST.with_(mode=mode, tile=tile,
                                                                   shear=shear))
     src = load_lfz(res.path)
-    name = src.numba_fetch.py_func.__name__
-    assert name == ("fetch_vq_multi" if mode == "residual" else "fetch_vq")
+    assert src.numba_fetch.py_func.__name__ == kind
     # decode independently of the fetch: sum of codewords, untiled with numpy
     from lightslab.compression._tiles import crop_grid, tiles_to_grid
 

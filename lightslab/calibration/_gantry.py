@@ -669,12 +669,14 @@ def plan_gantry_poses(
     nominal: GantryNominal | None = None,
     noise_px: float = 0.1,
     min_visible: float = 0.8,
+    max_obliquity_deg: float = 50.0,
     seed: int = 0,
 ) -> GantryPlan:
     """Propose ``n_poses`` gantry poses that calibrate well: a grid over the x/y travel
     (corners included), pan/tilt aimed at the board plus independent ``jitter_deg`` so
     rotation and translation decouple, turntable angles cycled, each pose keeping
-    ``min_visible`` of the board corners in view of the nominal camera. The predicted
+    ``min_visible`` of the board corners in view of the nominal camera and the board within
+    ``max_obliquity_deg`` of facing it (markers stay decodable). The predicted
     sigmas assume ``noise_px`` corner noise and the nominal geometry."""
     nominal = nominal or GantryNominal()
     geom = GantryGeometry.nominal(nominal)
@@ -691,26 +693,39 @@ def plan_gantry_poses(
     grid = [(x, y) for y in ys for x in xs]
     poses: list[F64] = []
     P = spec.corner_points_mm().reshape(-1, 3)
-    tries = 0
-    while len(poses) < n_poses and tries < 40 * n_poses:
-        x, y = (
-            grid[len(poses) % len(grid)]
-            if tries < 10 * n_poses
-            else (rng.uniform(*x_travel_mm), rng.uniform(*y_travel_mm))
-        )
-        tries += 1
-        pan0, tilt0 = aim(geom, x, y, target)
-        pan = pan0 + np.deg2rad(rng.uniform(-jitter_deg, jitter_deg))
-        tilt = tilt0 + np.deg2rad(rng.uniform(-jitter_deg, jitter_deg))
-        tt = np.deg2rad(turntable_deg[len(poses) % len(turntable_deg)])
-        pose = np.array([x, y, pan, tilt, tt])
-        T = geom.T_cam_board(pose[None])[0]
-        p = P @ T[:3, :3].T + T[:3, 3]
-        q = lens.project(p)
-        W, H = lens.imagersize
-        vis = (p[:, 2] > 0) & (q[:, 0] > 3) & (q[:, 0] < W - 4) & (q[:, 1] > 3) & (q[:, 1] < H - 4)
-        if vis.mean() >= min_visible:
-            poses.append(pose)
+    W, H = lens.imagersize
+    cos_max = np.cos(np.deg2rad(max_obliquity_deg))
+    for k in range(n_poses):
+        for attempt in range(60):
+            # grid position first; later attempts move off-grid, and the turntable angle
+            # advances on every attempt so an edge-on board gets another angle
+            if attempt < 20:
+                x, y = grid[k % len(grid)]
+            else:
+                x, y = rng.uniform(*x_travel_mm), rng.uniform(*y_travel_mm)
+            pan0, tilt0 = aim(geom, x, y, target)
+            pan = pan0 + np.deg2rad(rng.uniform(-jitter_deg, jitter_deg))
+            tilt = tilt0 + np.deg2rad(rng.uniform(-jitter_deg, jitter_deg))
+            tt = np.deg2rad(turntable_deg[(k + attempt) % len(turntable_deg)])
+            pose = np.array([x, y, pan, tilt, tt])
+            T = geom.T_cam_board(pose[None])[0]
+            p = P @ T[:3, :3].T + T[:3, 3]
+            q = lens.project(p)
+            vis = (
+                (p[:, 2] > 0)
+                & (q[:, 0] > 3)
+                & (q[:, 0] < W - 4)
+                & (q[:, 1] > 3)
+                & (q[:, 1] < H - 4)
+            )
+            # obliquity: board normal against the line of sight to the board centre
+            centre = (
+                T[:3, :3] @ np.array([spec.size_mm[0] / 2, spec.size_mm[1] / 2, 0.0]) + T[:3, 3]
+            )
+            cos_view = abs(T[:3, 2] @ centre) / np.linalg.norm(centre)
+            if vis.mean() >= min_visible and cos_view >= cos_max:
+                poses.append(pose)
+                break
     if len(poses) < n_poses:
         raise GantryCalibrationError(
             f"could only place {len(poses)} of {n_poses} poses with the board in view; move the "

@@ -46,12 +46,23 @@ from ._vq import (  # noqa: E402
     VQSource,
     VQStage,
     fetch_vq,
+    fetch_vq2_2222,
     fetch_vq2_pow2,
+    fetch_vq_2222,
     fetch_vq_multi,
     fetch_vq_pow2,
 )
 
-__all__ += ["VQSource", "VQStage", "fetch_vq", "fetch_vq2_pow2", "fetch_vq_multi", "fetch_vq_pow2"]
+__all__ += [
+    "VQSource",
+    "VQStage",
+    "fetch_vq",
+    "fetch_vq2_2222",
+    "fetch_vq2_pow2",
+    "fetch_vq_2222",
+    "fetch_vq_multi",
+    "fetch_vq_pow2",
+]
 
 from ._analytic import AnalyticScene, four_slab_box
 

@@ -159,7 +159,15 @@ def slab_pixel_map(camera: PinholeCamera, slab: LightSlab) -> SlabPixelMap:
     plane ``pi`` at ``X(p) = (pi.d~) C~ - (pi.C~) d~``, linear in ``p``.
     """
     C_h = np.append(camera.centre, 1.0)
-    D = np.vstack([camera.T_world_cam[:3, :3] @ np.linalg.inv(camera.K), np.zeros((1, 3))])
+    K_inv = np.array(
+        [
+            [1.0 / camera.fx, 0.0, -camera.cx / camera.fx],
+            [0.0, 1.0 / camera.fy, -camera.cy / camera.fy],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    D = np.zeros((4, 3))
+    D[:3] = camera.T_world_cam[:3, :3] @ K_inv
     mats = []
     ab = []
     for quad in (slab.uv, slab.st):
@@ -171,7 +179,10 @@ def slab_pixel_map(camera: PinholeCamera, slab: LightSlab) -> SlabPixelMap:
     g = a_uv * beta_st - a_st * beta_uv
     # Back-facing: camera on the far side of the st plane from the uv plane sees no valid
     # ray that also meets st in front of it.
-    uv_side = float(slab.uv.centroid_xyzw() @ slab.st.plane)
+    uv_side = slab.__dict__.get("_uv_side_of_st")
+    if uv_side is None:
+        uv_side = float(slab.uv.centroid_xyzw() @ slab.st.plane)
+        object.__setattr__(slab, "_uv_side_of_st", uv_side)
     culled = bool(a_st * uv_side < 0) or a_st == 0.0
     scale_uv = np.abs(mats[0]).max()
     scale_st = np.abs(mats[1]).max()

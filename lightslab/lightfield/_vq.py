@@ -27,8 +27,11 @@ add up to ``(tile_index << 16) | offset`` where ``offset`` indexes the tile's sa
 
 Numba layout (``numba_src``)
 ----------------------------
-* one stage, unsheared tiles of power-of-two sizes (the paper's case): ``(idx, cb, meta)``
-  and :func:`fetch_vq_pow2`: shifts and masks give the tile and the offset, then two loads;
+* the paper's unsheared 2x2x2x2 tiles, one or two stages: :func:`fetch_vq_2222` /
+  :func:`fetch_vq2_2222` with constant shifts and masks (the renderer's hot path);
+* one stage, unsheared tiles of power-of-two sizes: ``(idx, cb, meta)`` and
+  :func:`fetch_vq_pow2`: shifts and masks give the tile and the offset, then two loads;
+* two stages likewise: :func:`fetch_vq2_pow2`;
 * one stage otherwise: ``(idx, cb, tab, meta)`` with ``cb`` the packed RGB codebook, uint32
   ``r | g << 8 | b << 16`` flattened ``(K * n)``, so a fetch is table lookups plus two loads
   (index, then codeword sample);
@@ -128,16 +131,53 @@ def fetch_vq_pow2(
 
 
 @nb.njit(inline="always", cache=True)
-def _lanes_pow2(idx: Any, cb: Any, m: Any, iv: int, iu: int, row: int, col: int) -> np.int64:
-    lv = m[4]
-    lu = m[5]
-    lt = m[6]
-    ls = m[7]
-    tile = (((iv >> lv) * m[1] + (iu >> lu)) * m[2] + (row >> lt)) * m[3] + (col >> ls)
+def fetch_vq_2222(
+    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
+) -> np.uint32:
+    """One-stage VQ on the paper's unsheared 2x2x2x2 tiles: constant shifts, two loads.
+
+    ``meta[k] = (idx_offset, tile stride of iv, of iu, of row)`` (column stride 1).
+    """
+    idx, cb, meta = src
+    tile = (meta[k, 0] + (iv >> 1) * meta[k, 1] + (iu >> 1) * meta[k, 2]
+            + (row >> 1) * meta[k, 3] + (col >> 1))
+    off = ((iv & 1) << 3) | ((iu & 1) << 2) | ((row & 1) << 1) | (col & 1)
+    return cb[(np.int64(idx[tile]) << 4) | off]
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vq2_2222(
+    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
+) -> np.uint32:
+    """Two-stage residual VQ on unsheared 2x2x2x2 tiles (same grid for both stages):
+    ``meta[k] = (idx_offset stage 1, strides.., idx_offset stage 2, cb offset stage 2)``."""
+    idx, cb, meta = src
+    t = (iv >> 1) * meta[k, 1] + (iu >> 1) * meta[k, 2] + (row >> 1) * meta[k, 3] + (col >> 1)
+    off = ((iv & 1) << 3) | ((iu & 1) << 2) | ((row & 1) << 1) | (col & 1)
+    acc = cb[(np.int64(idx[meta[k, 0] + t]) << 4) | off] + cb[
+        meta[k, 5] + ((np.int64(idx[meta[k, 4] + t]) << 4) | off)]
+    r = (acc & 0xFFFF) - 2 * 1024
+    g = ((acc >> 16) & 0xFFFF) - 2 * 1024
+    b = ((acc >> 32) & 0xFFFF) - 2 * 1024
+    r = min(max(r, 0), 255)
+    g = min(max(g, 0), 255)
+    b = min(max(b, 0), 255)
+    return np.uint32(r | (g << 8) | (b << 16))
+
+
+@nb.njit(inline="always", cache=True)
+def _lanes_pow2(idx: Any, cb: Any, m: Any, r: int, iv: int, iu: int, row: int, col: int
+                ) -> np.int64:
+    # scalar reads only: a row view (m[r]) would cost atomic refcounts in parallel kernels
+    lv = m[r, 4]
+    lu = m[r, 5]
+    lt = m[r, 6]
+    ls = m[r, 7]
+    tile = (((iv >> lv) * m[r, 1] + (iu >> lu)) * m[r, 2] + (row >> lt)) * m[r, 3] + (col >> ls)
     off = (((((iv & ((1 << lv) - 1)) << lu) | (iu & ((1 << lu) - 1))) << lt
             | (row & ((1 << lt) - 1))) << ls) | (col & ((1 << ls) - 1))
-    code = np.int64(idx[m[0] + tile])
-    return cb[m[8] + (code << (lv + lu + lt + ls)) + off]
+    code = np.int64(idx[m[r, 0] + tile])
+    return cb[m[r, 8] + (code << (lv + lu + lt + ls)) + off]
 
 
 @nb.njit(inline="always", cache=True)
@@ -149,8 +189,8 @@ def fetch_vq2_pow2(
     stage's codebook offset; stage 2's rows follow stage 1's."""
     idx, cb, meta = src
     n = meta.shape[0] // 2
-    acc = _lanes_pow2(idx, cb, meta[k], iv, iu, row, col) + _lanes_pow2(
-        idx, cb, meta[n + k], iv, iu, row, col)
+    acc = _lanes_pow2(idx, cb, meta, k, iv, iu, row, col) + _lanes_pow2(
+        idx, cb, meta, n + k, iv, iu, row, col)
     r = (acc & 0xFFFF) - 2 * 1024
     g = ((acc >> 16) & 0xFFFF) - 2 * 1024
     b = ((acc >> 32) & 0xFFFF) - 2 * 1024
@@ -323,6 +363,17 @@ class VQSource:
         idx = np.concatenate(idx_parts)
         tab = np.concatenate(tab_parts).astype(np.int64)
         cb = np.concatenate(cb_parts)
+        if self._pow2_unsheared and len(self.stages) <= 2 and all(
+                st.tile == (2, 2, 2, 2) for st in self.stages):
+            m4 = np.zeros((n_slabs, 6), dtype=np.int64)
+            for k, slab in enumerate(self.slabs):
+                g = tiled_grid_shape(slab.shape, (2, 2, 2, 2), *self.shifts(0, k))
+                m4[k, :4] = (meta[k, 0], g[1] * g[2] * g[3], g[2] * g[3], g[3])
+                if not single:
+                    m4[k, 4:] = (meta[n_slabs + k, 0], meta[n_slabs + k, 7])
+            if single:
+                return fetch_vq_2222, (idx, cb.astype(np.uint32), m4)
+            return fetch_vq2_2222, (idx, cb.astype(np.int64), m4)
         if single and self._pow2_unsheared:
             st = self.stages[0]
             logs = [int(t).bit_length() - 1 for t in st.tile]

@@ -265,6 +265,28 @@ def _uvst_fast(
 
 
 @nb.njit(inline="always", cache=True)
+def _uv_fast(
+    src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
+    nu: int, nv: int, ns: int, nt: int,
+) -> np.uint32:
+    """Bilinear in uv, nearest in st (pinhole aperture, focal plane on st)."""
+    u0f = math.floor(fu)
+    v0f = math.floor(fv)
+    iu0 = _clampi(int(u0f), nu)
+    iu1 = _clampi(int(u0f) + 1, nu)
+    iv0 = _clampi(int(v0f), nv)
+    iv1 = _clampi(int(v0f) + 1, nv)
+    c = _clampi(int(math.floor(fc + 0.5)), ns)
+    r = _clampi(int(math.floor(fr + 0.5)), nt)
+    u00, u10, u01, u11 = _bilinear_weights(fu - u0f, fv - v0f)
+    return _blend4(
+        fetch_tagged(src, k, iv0, iu0, r, c), fetch_tagged(src, k, iv0, iu1, r, c),
+        fetch_tagged(src, k, iv1, iu0, r, c), fetch_tagged(src, k, iv1, iu1, r, c),
+        u00, u10, u01, u11,
+    )
+
+
+@nb.njit(inline="always", cache=True)
 def _nearest_fast(
     src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
     nu: int, nv: int, ns: int, nt: int,
@@ -377,8 +399,8 @@ def render_camera_kernel(
     deepest inside both quadrilaterals (largest minimum edge margin, texture units)."""
     H, W = out.shape[0], out.shape[1]
     K = P.shape[0]
-    # Pinhole aperture, focal plane on st: specialised nearest / uvst paths.
-    fast = mode if (aperture <= 1 and disparity == 0.0 and mode != 1) else -1
+    # Pinhole aperture, focal plane on st: specialised integer paths per mode.
+    fast = mode if (aperture <= 1 and disparity == 0.0) else -1
     for y in nb.prange(H):
         acc = np.zeros(3, dtype=np.float32)
         owner = coverage[y]
@@ -403,16 +425,18 @@ def render_camera_kernel(
             fx = float(x)
             inv_u = 1.0 / (P[k, P_AUV + 6] * fx + P[k, P_AUV + 7] * fy + P[k, P_AUV + 8])
             inv_s = 1.0 / (P[k, P_AST + 6] * fx + P[k, P_AST + 7] * fy + P[k, P_AST + 8])
-            u = (P[k, P_AUV] * fx + P[k, P_AUV + 1] * fy + P[k, P_AUV + 2]) * inv_u
-            v = (P[k, P_AUV + 3] * fx + P[k, P_AUV + 4] * fy + P[k, P_AUV + 5]) * inv_u
-            s = (P[k, P_AST] * fx + P[k, P_AST + 1] * fy + P[k, P_AST + 2]) * inv_s
-            t = (P[k, P_AST + 3] * fx + P[k, P_AST + 4] * fy + P[k, P_AST + 5]) * inv_s
-            fu = u * P[k, P_UVAFF] + P[k, P_UVAFF + 1]
-            fv = v * P[k, P_UVAFF + 2] + P[k, P_UVAFF + 3]
-            fc = s * P[k, P_STAFF] + P[k, P_STAFF + 1]
-            fr = t * P[k, P_STAFF + 2] + P[k, P_STAFF + 3]
+            # Rows 0-1 of the maps give continuous sample indices directly (see slab_params).
+            fu = (P[k, P_AUV] * fx + P[k, P_AUV + 1] * fy + P[k, P_AUV + 2]) * inv_u
+            fv = (P[k, P_AUV + 3] * fx + P[k, P_AUV + 4] * fy + P[k, P_AUV + 5]) * inv_u
+            fc = (P[k, P_AST] * fx + P[k, P_AST + 1] * fy + P[k, P_AST + 2]) * inv_s
+            fr = (P[k, P_AST + 3] * fx + P[k, P_AST + 4] * fy + P[k, P_AST + 5]) * inv_s
             if fast == 2:
                 _store_packed(out, y, x, _uvst_fast(
+                    src, k, fu, fv, fc, fr,
+                    int(P[k, P_N]), int(P[k, P_N + 1]), int(P[k, P_N + 2]), int(P[k, P_N + 3]),
+                ))
+            elif fast == 1:
+                _store_packed(out, y, x, _uv_fast(
                     src, k, fu, fv, fc, fr,
                     int(P[k, P_N]), int(P[k, P_N + 1]), int(P[k, P_N + 2]), int(P[k, P_N + 3]),
                 ))

@@ -49,6 +49,10 @@ def _check(disparity: float, aperture: int) -> None:
 
 
 def _static_params(slab: LightSlab) -> NDArray[np.float64]:
+    """Camera-independent kernel parameters; computed once per slab (slabs are frozen)."""
+    cached = slab.__dict__.get("_kernel_static_row")
+    if cached is not None:
+        return cached
     row = np.zeros(kn.P_WIDTH)
     (su, ou), (sv, ov) = slab.uv_index_affine()
     (ss, os_), (st, ot) = slab.st_index_affine()
@@ -57,7 +61,17 @@ def _static_params(slab: LightSlab) -> NDArray[np.float64]:
     row[kn.P_SIGMA : kn.P_SIGMA + 2] = slab.disparity_signs()
     nv, nu, nt, ns = slab.shape
     row[kn.P_N : kn.P_N + 4] = (nu, nv, ns, nt)
+    row.flags.writeable = False
+    object.__setattr__(slab, "_kernel_static_row", row)
     return row
+
+
+def _index_map(A: NDArray[np.float64], aff: NDArray[np.float64]) -> NDArray[np.float64]:
+    sa, oa, sb, ob = aff
+    out = A.copy()
+    out[0] = sa * A[0] + oa * A[2]
+    out[1] = sb * A[1] + ob * A[2]
+    return out.reshape(-1)
 
 
 def slab_params(slabs: list[LightSlab], camera: PinholeCamera | None) -> NDArray[np.float64]:
@@ -67,8 +81,10 @@ def slab_params(slabs: list[LightSlab], camera: PinholeCamera | None) -> NDArray
         P[k] = _static_params(slab)
         if camera is not None:
             m = slab_pixel_map(camera, slab)
-            P[k, kn.P_AUV : kn.P_AUV + 9] = m.A_uv.reshape(-1)
-            P[k, kn.P_AST : kn.P_AST + 9] = m.A_st.reshape(-1)
+            # Rows 0-1 go straight to continuous sample indices: index = tex * scale + off
+            # is folded into the projective map (row' = scale * row + off * row2).
+            P[k, kn.P_AUV : kn.P_AUV + 9] = _index_map(m.A_uv, P[k, kn.P_UVAFF : kn.P_UVAFF + 4])
+            P[k, kn.P_AST : kn.P_AST + 9] = _index_map(m.A_st, P[k, kn.P_STAFF : kn.P_STAFF + 4])
             P[k, kn.P_G : kn.P_G + 3] = m.g
             # Edge lines composed with the pixel maps: e . (u, v, 1) * h_uv[2], linear in p.
             P[k, kn.P_EUV : kn.P_EUV + 12] = (slab.uv.tex_edges @ m.A_uv).reshape(-1)
