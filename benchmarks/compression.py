@@ -172,16 +172,20 @@ def bench_camera(lf: LightField, size: int = 512) -> Any:
     return PinholeCamera(f, f, (size - 1) / 2, (size - 1) / 2, size, size, T)
 
 
-def render_ms(source: Any, camera: Any, repeats: int = 5) -> float:
+def render_pair_ms(source: Any, raw: Any, camera: Any, rounds: int = 12) -> tuple[float, float]:
+    """uvst render ms of ``source`` and of ``raw``, interleaved, best of ``rounds`` each
+    (the machine is shared: interleaving keeps both under the same load)."""
     from lightslab.viewer import render_camera
 
     render_camera(source, camera, mode="uvst")
-    best = math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        render_camera(source, camera, mode="uvst")
-        best = min(best, time.perf_counter() - t0)
-    return best * 1e3
+    render_camera(raw, camera, mode="uvst")
+    best = [math.inf, math.inf]
+    for _ in range(rounds):
+        for i, s in enumerate((source, raw)):
+            t0 = time.perf_counter()
+            render_camera(s, camera, mode="uvst")
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best[0] * 1e3, best[1] * 1e3
 
 
 # -- peers -----------------------------------------------------------------------------------
@@ -353,10 +357,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             raw_msps = random_access_msps(raw_src, n_q)
             raw_msps_mt = random_access_msps(raw_src, n_q, threads)
             cam = bench_camera(lf)
-            try:
-                raw_ms = render_ms(lf, cam)
-            except ImportError:
-                raw_ms = math.nan
             picks = {"paper k=1024": next(p for r, p in ours if r["mode"] == "paper"
                                           and r["settings"]["codebook"] == 1024)}
             best = max(ours, key=lambda rp: rp[0]["psnr_db"] if rp[0]["mode"] != "paper"
@@ -366,7 +366,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 src = load_lfz(path)
                 msps = random_access_msps(src, n_q)
                 msps_mt = random_access_msps(src, n_q, threads)
-                ms = render_ms(src, cam) if not math.isnan(raw_ms) else math.nan
+                try:
+                    ms, raw_ms = render_pair_ms(src, raw_src, cam)
+                except ImportError:  # no renderer yet
+                    ms = raw_ms = math.nan
                 speed.append({"dataset": name, "file": what, "random_access_msps": msps,
                               "raw_random_access_msps": raw_msps,
                               "random_access_vs_raw": msps / raw_msps,

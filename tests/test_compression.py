@@ -119,7 +119,7 @@ def test_round_trip_and_random_access(tmp_path: Path, mode: str) -> None:
     ("ordered", (1, 1, 2, 2), None, "fetch_vq_pow2"),    # shifts and masks
     ("residual", (1, 2, 4, 2), None, "fetch_vq2_pow2"),
     ("paper", (2, 2, 2, 2), None, "fetch_vq_2222"),      # the paper's tiles
-    ("residual", (2, 2, 2, 2), None, "fetch_vq2_2222"),
+    ("residual", (2, 2, 2, 2), None, "fetch_vq_2222"),     # fused product codebook
 ])
 def test_every_fetch_kind_matches_decode(tmp_path: Path, mode: str, tile: Any,
                                          shear: float | None, kind: str) -> None:

@@ -1,9 +1,11 @@
 """Sample sources: what the renderer reads samples from, raw or compressed.
 
 A source gives the renderer's compiled kernel one function and its data:
-``fetch(src, k, iv, iu, row, col) -> np.uint32``, the RGB of one sample of slab ``k``
-packed as ``r | g << 8 | b << 16``, with integer indices already clamped to the slab's
-grid (``0 <= iv < NV`` etc.). ``fetch`` is an ``@numba.njit(inline="always")`` function and
+``fetch(src, k, iv, iu, row, col)``, the RGB of one sample of slab ``k`` with integer
+indices already clamped to the slab's grid (``0 <= iv < NV`` etc.), either packed as
+``np.uint32`` ``r | g << 8 | b << 16`` or, when the source's ``numba_fetch_lanes`` is True,
+as ``np.uint64`` 16-bit lanes ``r | g << 16 | b << 32`` (what the kernels blend in; a
+packed fetch is spread on the fly). ``fetch`` is an ``@numba.njit(inline="always")`` function and
 ``src`` a tuple of numpy arrays, so the kernel is specialised and inlined per source kind.
 A compressed source (vector-quantised tiles) supplies its own ``fetch``: O(1) random access,
 no full decompression.
@@ -55,8 +57,28 @@ def unpack_rgb(packed: NDArray[np.uint32]) -> NDArray[np.uint8]:
 TILE = 4  # st tile edge: a 4 x 4 tile of packed RGB is one 64-byte cache line
 
 
+def spread_rgb(img: NDArray[np.uint8]) -> NDArray[np.uint64]:
+    """(..., 3) uint8 -> (...) uint64 lanes ``r | g << 16 | b << 32``."""
+    a = np.ascontiguousarray(img)
+    out = a[..., 0].astype(np.uint64)
+    out |= a[..., 1].astype(np.uint64) << np.uint64(16)
+    out |= a[..., 2].astype(np.uint64) << np.uint64(32)
+    return out
+
+
 @nb.njit(inline="always", cache=True)
-def fetch_raw(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+def spread_packed(p: np.uint32) -> np.uint64:
+    """Packed ``r | g << 8 | b << 16`` -> lanes ``r | g << 16 | b << 32``."""
+    q = np.uint64(p)
+    return (
+        (q & np.uint64(0xFF))
+        | ((q & np.uint64(0xFF00)) << np.uint64(8))
+        | ((q & np.uint64(0xFF0000)) << np.uint64(16))
+    )
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_raw(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint64:
     buf, meta = src
     off = meta[k, 0]
     nu = meta[k, 1]
@@ -67,7 +89,7 @@ def fetch_raw(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
     return buf[np.uintp(off + (iv * nu + iu) * image_stride + (tile << 4) + ((row & 3) << 2) + (col & 3))]
 
 
-def tile_images(packed: NDArray[np.uint32]) -> NDArray[np.uint32]:
+def tile_images(packed: NDArray[np.unsignedinteger]) -> NDArray[np.unsignedinteger]:
     """(NV, NU, NT, NS) packed -> flat, each st image as 4 x 4 tiles (edge-padded)."""
     nv, nu, nt, ns = packed.shape
     nt4, ns4 = -(-nt // TILE), -(-ns // TILE)
@@ -79,7 +101,9 @@ def tile_images(packed: NDArray[np.uint32]) -> NDArray[np.uint32]:
 
 @dataclass(frozen=True)
 class RawSource:
-    """Uncompressed samples of every slab in one flat packed-RGB buffer.
+    """Uncompressed samples of every slab in one flat buffer of RGB lanes (uint64,
+    ``r | g << 16 | b << 32``: 8 bytes a sample, so the kernels blend three channels with
+    one multiply per sample).
 
     ``meta[k] = (offset, NU, NV, NT, NS, image_stride, tiles_per_row)`` (int64). Each st
     image is stored as 4 x 4 tiles (one cache line each, edges padded), so a bilinear st
@@ -88,8 +112,9 @@ class RawSource:
 
     slabs: list[LightSlab]
     background_rgb: tuple[int, int, int]
-    buf: NDArray[np.uint32]
+    buf: NDArray[np.uint64]
     meta: NDArray[np.int64]
+    numba_fetch_lanes: bool = True
 
     @property
     def numba_fetch(self) -> Any:
@@ -108,13 +133,13 @@ class RawSource:
             arr = lf.sample_array(k)
             if arr.shape[-1] < 3:
                 arr = np.repeat(arr[..., :1], 3, axis=-1)
-            flat = tile_images(pack_rgb(arr[..., :3]))
+            flat = tile_images(spread_rgb(arr[..., :3]))
             nv, nu, nt, ns = slab.shape
             ns4, nt4 = -(-ns // TILE), -(-nt // TILE)
             meta[k] = (off, nu, nv, nt, ns, nt4 * ns4 * TILE * TILE, ns4)
             parts.append(flat)
             off += flat.size
-        buf = np.concatenate(parts) if parts else np.zeros(0, np.uint32)
+        buf = np.concatenate(parts) if parts else np.zeros(0, np.uint64)
         return cls(list(lf.slabs), tuple(lf.background_rgb), buf, meta)  # type: ignore[arg-type]
 
 
@@ -144,24 +169,33 @@ def tagged_src(source: SampleSource) -> tuple[Any, ...]:
     """``(header, *source.numba_src)`` for kernels that call :func:`fetch_tagged` (flat:
     parallel kernels take tuples of arrays, not nested tuples)."""
     fetch = source.numba_fetch
-    tag = fetch_tag(fetch)
+    lanes = bool(getattr(source, "numba_fetch_lanes", False))
+    tag = fetch_tag(fetch) + ("|lanes" if lanes else "|packed")
     _FETCHERS[tag] = fetch
     header = np.zeros(1, dtype=np.dtype([(tag, np.int64)], align=True))
     return (header, *source.numba_src)
 
 
-def fetch_tagged(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
-    """Python-level fallback; in compiled code the overload below is used."""
+def fetch_tagged(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint64:
+    """A sample as uint64 lanes ``r | g << 16 | b << 32``. Python-level fallback; in
+    compiled code the overload below is used."""
     tag = src[0].dtype.names[0]
-    return _FETCHERS[tag].py_func(src[1:], k, iv, iu, row, col)
+    value = _FETCHERS[tag].py_func(src[1:], k, iv, iu, row, col)
+    return value if tag.endswith("|lanes") else spread_packed.py_func(value)
 
 
 @overload(fetch_tagged, inline="always")
 def _fetch_tagged_impl(src, k, iv, iu, row, col):  # type: ignore[no-untyped-def]  # noqa: ANN001
     tag = next(iter(src.types[0].dtype.fields))
     fn = _FETCHERS[tag]
+    if tag.endswith("|lanes"):
 
-    def impl(src, k, iv, iu, row, col):  # type: ignore[no-untyped-def]
-        return fn(src[1:], k, iv, iu, row, col)
+        def impl(src, k, iv, iu, row, col):  # type: ignore[no-untyped-def]
+            return fn(src[1:], k, iv, iu, row, col)
 
-    return impl
+        return impl
+
+    def impl_packed(src, k, iv, iu, row, col):  # type: ignore[no-untyped-def]
+        return spread_packed(fn(src[1:], k, iv, iu, row, col))
+
+    return impl_packed

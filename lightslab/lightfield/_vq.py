@@ -28,7 +28,9 @@ add up to ``(tile_index << 16) | offset`` where ``offset`` indexes the tile's sa
 Numba layout (``numba_src``)
 ----------------------------
 * the paper's unsheared 2x2x2x2 tiles, one or two stages: :func:`fetch_vq_2222` /
-  :func:`fetch_vq2_2222` with constant shifts and masks (the renderer's hot path);
+  :func:`fetch_vq2_2222` with constant shifts and masks (the renderer's hot path); two
+  small stages are fused at load into one product codebook (``K1 * K2`` clamped, packed
+  sums; index ``i1 * K2 + i2`` as uint32), read by :func:`fetch_vq_2222`;
 * one stage, unsheared tiles of power-of-two sizes: ``(idx, cb, meta)`` and
   :func:`fetch_vq_pow2`: shifts and masks give the tile and the offset, then two loads;
 * two stages likewise: :func:`fetch_vq2_pow2`;
@@ -60,6 +62,9 @@ from ._source import unpack_rgb
 Tile = tuple[int, int, int, int]
 LANE_BIAS = 1024
 MAX_TILE_SAMPLES = 65535
+# Two-stage 2x2x2x2 sources whose K1 * K2 * 16 codeword samples fit this (4 bytes each:
+# 16 MiB) are read through one product codebook (see VQSource._product_2222).
+PRODUCT_CODEBOOK_MAX = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -142,7 +147,8 @@ def fetch_vq_2222(
     tile = (meta[k, 0] + (iv >> 1) * meta[k, 1] + (iu >> 1) * meta[k, 2]
             + (row >> 1) * meta[k, 3] + (col >> 1))
     off = ((iv & 1) << 3) | ((iu & 1) << 2) | ((row & 1) << 1) | (col & 1)
-    return cb[(np.int64(idx[tile]) << 4) | off]
+    # unsigned subscripts: no negative-index wraparound test on the hot path
+    return cb[np.uint64((np.int64(idx[np.uint64(tile)]) << 4) | off)]
 
 
 @nb.njit(inline="always", cache=True)
@@ -373,6 +379,9 @@ class VQSource:
                     m4[k, 4:] = (meta[n_slabs + k, 0], meta[n_slabs + k, 7])
             if single:
                 return fetch_vq_2222, (idx, cb.astype(np.uint32), m4)
+            K1, K2 = (st.n_codewords for st in self.stages)
+            if K1 * K2 * 16 <= PRODUCT_CODEBOOK_MAX:
+                return self._product_2222(m4)
             return fetch_vq2_2222, (idx, cb.astype(np.int64), m4)
         if single and self._pow2_unsheared:
             st = self.stages[0]
@@ -395,6 +404,25 @@ class VQSource:
             return fetch_vq, (idx, cb.astype(np.uint32), tab, meta)
         return fetch_vq_multi, (idx, cb.astype(np.int64), tab, meta,
                                 np.array([n_slabs], np.int64))
+
+    def _product_2222(self, m4: NDArray[np.int64]) -> tuple[Any, tuple[Any, ...]]:
+        """Two small stages as one: every (codeword 1, codeword 2) sum, clamped and packed,
+        so a fetch is the one-stage fetch (one index, one codeword load) on index
+        ``i1 * K2 + i2``. Decodes exactly what the two-stage fetch decodes."""
+        s1, s2 = self.stages
+        K2 = s2.n_codewords
+        tot = s1.codebook.astype(np.int32)[:, None] + s2.codebook.astype(np.int32)[None, :]
+        c = np.clip(tot, 0, 255).astype(np.uint32).reshape(-1, 16, 3)
+        cb = c[..., 0] | (c[..., 1] << 8) | (c[..., 2] << 16)
+        parts, m = [], m4[:, :4].copy()
+        off = 0
+        for k in range(len(self.slabs)):
+            comb = (s1.indices[k].astype(np.uint32) * np.uint32(K2)
+                    + s2.indices[k].astype(np.uint32))
+            parts.append(comb.ravel())
+            m[k, 0] = off
+            off += comb.size
+        return fetch_vq_2222, (np.concatenate(parts), cb.reshape(-1).astype(np.uint32), m)
 
     @property
     def _pow2_unsheared(self) -> bool:

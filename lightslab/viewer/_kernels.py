@@ -1,6 +1,6 @@
 """Compiled resampling kernels (paper section 5, step 2), parallel over image rows.
 
-Every kernel takes a sample source's ``fetch_tagged(src, k, iv, iu, row, col) -> uint32`` (see
+Every kernel reads samples through ``fetch_tagged(src, k, iv, iu, row, col) -> uint64`` (see
 ``lightslab.lightfield._source``), so raw and vector-quantised slabs share one code path,
 specialised and inlined per source kind by numba.
 
@@ -46,10 +46,10 @@ def _clampi(i: int, n: int) -> int:
 
 
 @nb.njit(cache=True)
-def _acc(p: np.uint32, w: float, acc: np.ndarray) -> None:
-    acc[0] += w * np.float32(p & np.uint32(0xFF))
-    acc[1] += w * np.float32((p >> np.uint32(8)) & np.uint32(0xFF))
-    acc[2] += w * np.float32((p >> np.uint32(16)) & np.uint32(0xFF))
+def _acc(p: np.uint64, w: float, acc: np.ndarray) -> None:
+    acc[0] += w * np.float32(p & np.uint64(0xFF))
+    acc[1] += w * np.float32((p >> np.uint64(16)) & np.uint64(0xFF))
+    acc[2] += w * np.float32((p >> np.uint64(32)) & np.uint64(0xFF))
 
 
 @nb.njit(cache=True)
@@ -174,56 +174,42 @@ def _sample(
             )
 
 
-@nb.njit(inline="always", cache=True)
-def _rgbf(p: np.uint32) -> tuple[np.float32, np.float32, np.float32]:
-    return (
-        np.float32(p & np.uint32(0xFF)),
-        np.float32((p >> np.uint32(8)) & np.uint32(0xFF)),
-        np.float32((p >> np.uint32(16)) & np.uint32(0xFF)),
-    )
-
-
-_M_RB = np.uint32(0x00FF00FF)
-_M_G = np.uint32(0x0000FF00)
-_HALF_RB = np.uint32(0x00800080)
-_HALF_G = np.uint32(0x00008000)
-_U8 = np.uint32(8)
+_LANES = np.uint64(0x000000FF00FF00FF)
+_HALF = np.uint64(0x0000008000800080)
+_U8 = np.uint64(8)
+_U16 = np.uint64(16)
+_U32 = np.uint64(32)
+_FF = np.uint64(0xFF)
 
 
 @nb.njit(inline="always", cache=True)
 def _blend4(
-    p0: np.uint32, p1: np.uint32, p2: np.uint32, p3: np.uint32,
-    w0: np.uint32, w1: np.uint32, w2: np.uint32, w3: np.uint32,
-) -> np.uint32:
-    """Weighted sum of four packed RGB samples with 8-bit weights summing to 256.
-
-    Red and blue share one 32-bit multiply (16-bit lanes: 255 * 256 < 2**16), green gets
-    another; the result is rounded to nearest."""
-    rb = (p0 & _M_RB) * w0 + (p1 & _M_RB) * w1 + (p2 & _M_RB) * w2 + (p3 & _M_RB) * w3
-    g = (p0 & _M_G) * w0 + (p1 & _M_G) * w1 + (p2 & _M_G) * w2 + (p3 & _M_G) * w3
-    return (((rb + _HALF_RB) >> _U8) & _M_RB) | (((g + _HALF_G) >> _U8) & _M_G)
+    p0: np.uint64, p1: np.uint64, p2: np.uint64, p3: np.uint64,
+    w0: np.uint64, w1: np.uint64, w2: np.uint64, w3: np.uint64,
+) -> np.uint64:
+    """Weighted sum of four samples in 16-bit lanes (``r | g << 16 | b << 32``) with 8-bit
+    weights summing to 256: one multiply per sample covers all three channels (255 * 256 <
+    2**16, so lanes never carry), then round to nearest."""
+    return ((p0 * w0 + p1 * w1 + p2 * w2 + p3 * w3 + _HALF) >> _U8) & _LANES
 
 
 @nb.njit(inline="always", cache=True)
 def _bilinear_weights(
     fa: float, fb: float
-) -> tuple[np.uint32, np.uint32, np.uint32, np.uint32]:
+) -> tuple[np.uint64, np.uint64, np.uint64, np.uint64]:
     """Bilinear weights for fractional offsets (fa, fb) in [0, 1), quantised to 1/256 and
     summing to exactly 256: (w00, w10, w01, w11) with the first index along a."""
-    wa = np.uint32(int(fa * 256.0 + 0.5))
-    wb = np.uint32(int(fb * 256.0 + 0.5))
-    w11 = (wa * wb + np.uint32(128)) >> _U8
-    w10 = wa - w11
-    w01 = wb - w11
-    w00 = np.uint32(256) - wa - wb + w11
-    return w00, w10, w01, w11
+    wa = np.uint64(int(fa * 256.0 + 0.5))
+    wb = np.uint64(int(fb * 256.0 + 0.5))
+    w11 = (wa * wb + np.uint64(128)) >> _U8
+    return np.uint64(256) - wa - wb + w11, wa - w11, wb - w11, w11
 
 
 @nb.njit(inline="always", cache=True)
 def _uvst_fast(
     src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
     nu: int, nv: int, ns: int, nt: int,
-) -> np.uint32:
+) -> np.uint64:
     """Quadrilinear lookup with the focal plane on st and a pinhole aperture: the st
     footprint and weights are shared by the four uv samples. Integer (SWAR) blending with
     8-bit weights: at most one level of rounding error per stage."""
@@ -268,7 +254,7 @@ def _uvst_fast(
 def _uv_fast(
     src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
     nu: int, nv: int, ns: int, nt: int,
-) -> np.uint32:
+) -> np.uint64:
     """Bilinear in uv, nearest in st (pinhole aperture, focal plane on st)."""
     u0f = math.floor(fu)
     v0f = math.floor(fv)
@@ -290,7 +276,7 @@ def _uv_fast(
 def _nearest_fast(
     src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
     nu: int, nv: int, ns: int, nt: int,
-) -> np.uint32:
+) -> np.uint64:
     return fetch_tagged(
         src, k,
         _clampi(math.floor(fv + 0.5), nv), _clampi(math.floor(fu + 0.5), nu),
@@ -299,10 +285,10 @@ def _nearest_fast(
 
 
 @nb.njit(inline="always", cache=True)
-def _store_packed(out: np.ndarray, y: int, x: int, p: np.uint32) -> None:
-    out[y, x, 0] = np.uint8(p & np.uint32(0xFF))
-    out[y, x, 1] = np.uint8((p >> _U8) & np.uint32(0xFF))
-    out[y, x, 2] = np.uint8((p >> np.uint32(16)) & np.uint32(0xFF))
+def _store_packed(out: np.ndarray, y: int, x: int, p: np.uint64) -> None:
+    out[y, x, 0] = np.uint8(p & _FF)
+    out[y, x, 1] = np.uint8((p >> _U16) & _FF)
+    out[y, x, 2] = np.uint8((p >> _U32) & _FF)
 
 
 @nb.njit(inline="always", cache=True)
