@@ -33,9 +33,14 @@ test: lint layers typecheck ## lint, layer contracts, types, then the test suite
 demo: setup ## the main job on the built-in data; prints where the outputs are
 	$(BIN)/lightslab demo --out $(OUT)/demo
 
-bench: setup ## benchmarks (tables last; JSON under out/bench)
+bench: setup ## all benchmarks (each prints its table last), then the accuracy-vs-time report
 	@mkdir -p $(OUT)/bench
 	$(BIN)/python benchmarks/render.py --json $(OUT)/bench/render.json
+	$(BIN)/python benchmarks/sim.py --json $(OUT)/bench/sim.json
+	$(BIN)/python benchmarks/calibration.py --sim --json $(OUT)/bench/calibration.json
+	$(BIN)/python benchmarks/compression.py --json $(OUT)/bench/compression.json
+	$(BIN)/python benchmarks/drivers.py --json $(OUT)/bench/drivers.json
+	$(BIN)/python benchmarks/report.py --dir $(OUT)/bench
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache

@@ -114,13 +114,20 @@ def main() -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2))
-    table = Table(title=f"render {args.size}x{args.size}, 4 slabs {args.uv}^2 x {args.st}^2, "
-                  f"{result['threads']} threads on {result['cores']} cores")
+    table = Table(
+        title=f"render {args.size}x{args.size}, 4 slabs {args.uv}^2 x {args.st}^2, "
+        f"{result['threads']} threads on {result['cores']} cores"
+    )
     for col in ("mode", "ms/frame", "numpy ms/frame", "speed-up", "PSNR vs truth dB"):
         table.add_column(col, justify="right")
     for mode, r in modes.items():
-        table.add_row(mode, f"{r['ms_per_frame']:.2f}", f"{r['baseline_ms_per_frame']:.1f}",
-                      f"{r['speedup_vs_baseline']:.1f}x", f"{r['psnr_db']:.2f}")
+        table.add_row(
+            mode,
+            f"{r['ms_per_frame']:.2f}",
+            f"{r['baseline_ms_per_frame']:.1f}",
+            f"{r['speedup_vs_baseline']:.1f}x",
+            f"{r['psnr_db']:.2f}",
+        )
     console.print(table)
 
 

@@ -11,7 +11,14 @@ import pytest
 from typer.testing import CliRunner
 
 from lightslab.cli import app
-from lightslab.lightfield import AnalyticScene, LightField, PinholeCamera, four_slab_box, look_at, save_lightfield
+from lightslab.lightfield import (
+    AnalyticScene,
+    LightField,
+    PinholeCamera,
+    four_slab_box,
+    look_at,
+    save_lightfield,
+)
 
 runner = CliRunner()
 
@@ -29,8 +36,19 @@ def test_render_camera_json(small_lf: Path, tmp_path: Path) -> None:
     cam = PinholeCamera(60, 60, 31.5, 31.5, 64, 48, look_at([0.5, 0.3, 3.0], [0, 0, 0]))
     cam.save(tmp_path / "cam.json")
     out = tmp_path / "view.png"
-    res = runner.invoke(app, ["render", str(small_lf), "--camera", str(tmp_path / "cam.json"),
-                              "--mode", "uvst", "--out", str(out)])
+    res = runner.invoke(
+        app,
+        [
+            "render",
+            str(small_lf),
+            "--camera",
+            str(tmp_path / "cam.json"),
+            "--mode",
+            "uvst",
+            "--out",
+            str(out),
+        ],
+    )
     assert res.exit_code == 0, res.output
     img = iio.imread(out)
     assert img.shape == (48, 64, 3)
@@ -39,8 +57,24 @@ def test_render_camera_json(small_lf: Path, tmp_path: Path) -> None:
 
 def test_render_uv_with_refocus_and_aperture(small_lf: Path, tmp_path: Path) -> None:
     out = tmp_path / "uv.png"
-    res = runner.invoke(app, ["render", str(small_lf), "--uv", "1.5", "2.25", "--slab", "2",
-                              "--disparity", "0.5", "--aperture", "3", "--out", str(out)])
+    res = runner.invoke(
+        app,
+        [
+            "render",
+            str(small_lf),
+            "--uv",
+            "1.5",
+            "2.25",
+            "--slab",
+            "2",
+            "--disparity",
+            "0.5",
+            "--aperture",
+            "3",
+            "--out",
+            str(out),
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert iio.imread(out).shape == (32, 32, 3)
 
@@ -63,7 +97,9 @@ def test_orbit_gif(small_lf: Path, tmp_path: Path) -> None:
         ([], "exactly one of"),
     ],
 )
-def test_render_errors_are_one_clear_line(small_lf: Path, tmp_path: Path, args: list[str], message: str) -> None:
+def test_render_errors_are_one_clear_line(
+    small_lf: Path, tmp_path: Path, args: list[str], message: str
+) -> None:
     res = runner.invoke(app, ["render", str(small_lf), *args, "--out", str(tmp_path / "x.png")])
     assert res.exit_code == 2
     assert message in res.output
@@ -73,7 +109,9 @@ def test_render_errors_are_one_clear_line(small_lf: Path, tmp_path: Path, args: 
 def test_bad_camera_json_names_file_and_line(small_lf: Path, tmp_path: Path) -> None:
     bad = tmp_path / "cam.json"
     bad.write_text('{"fx": 1,\n "fy": }')
-    res = runner.invoke(app, ["render", str(small_lf), "--camera", str(bad), "--out", str(tmp_path / "x.png")])
+    res = runner.invoke(
+        app, ["render", str(small_lf), "--camera", str(bad), "--out", str(tmp_path / "x.png")]
+    )
     assert res.exit_code == 2
     assert f"{bad}:2" in res.output.replace("\n", "")
 

@@ -26,8 +26,9 @@ def square(z: float, half: float, w: float = 1.0, flip_y: bool = False, scale: f
 
 
 def parallel_slab(scale: float = 1.0, nuv: int = 8, nst: int = 64) -> LightSlab:
-    return LightSlab(square(0, 1, scale=scale), square(5, 1, flip_y=True, scale=scale),
-                     (nuv, nuv), (nst, nst))
+    return LightSlab(
+        square(0, 1, scale=scale), square(5, 1, flip_y=True, scale=scale), (nuv, nuv), (nst, nst)
+    )
 
 
 def random_lines(slab: LightSlab, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -56,7 +57,11 @@ def test_non_planar_quad_is_refused_with_deviation() -> None:
         ([[0, 0, 0, 1], [1, 0, 0, 1], [2, 0, 0, 1], [3, 0, 0, 1]], TEX, "collinear"),
         ([[0, 0, 0, 1], [1, 0, 0, 1], [1, 1, 0, 0], [0, 1, 0, 1]], TEX, "mix finite"),
         ([[0, 0, 0, 1], [1, 1, 0, 1], [1, 0, 0, 1], [0, 1, 0, 1]], TEX, "not convex"),
-        ([[0, 0, 0, 1], [1, 0, 0, 1], [1, 1, 0, 1], [0, 1, 0, 1]], [[0, 0], [1, 0], [2, 0], [3, 0]], "zero area"),
+        (
+            [[0, 0, 0, 1], [1, 0, 0, 1], [1, 1, 0, 1], [0, 1, 0, 1]],
+            [[0, 0], [1, 0], [2, 0], [3, 0]],
+            "zero area",
+        ),
     ],
 )
 def test_degenerate_quads_are_refused(corners: list, tex: list, message: str) -> None:
@@ -147,8 +152,15 @@ def test_float32_against_float64_at_scale(scale: float) -> None:
     """Coordinates at 1e4 (mm): evaluating the per-camera pixel maps in float32 moves st by
     < 0.01 st pixels (256 samples), and float64 matches exact ray intersection < 1e-9."""
     slab = parallel_slab(scale=scale, nst=256)
-    cam = PinholeCamera(300, 300, 99.5, 99.5, 200, 200,
-                        look_at(np.array([0.1, 0.2, -2.0]) * scale, np.array([0, 0, 5]) * scale))
+    cam = PinholeCamera(
+        300,
+        300,
+        99.5,
+        99.5,
+        200,
+        200,
+        look_at(np.array([0.1, 0.2, -2.0]) * scale, np.array([0, 0, 5]) * scale),
+    )
     m = slab_pixel_map(cam, slab)
     ys, xs = np.mgrid[0:200, 0:200]
     p = np.stack([xs, ys, np.ones_like(xs)], axis=-1).astype(np.float64)

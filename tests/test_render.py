@@ -50,8 +50,9 @@ def planes_scene() -> AnalyticScene:
 
 
 def view_camera(size: int = 96) -> PinholeCamera:
-    return PinholeCamera(150, 150, (size - 1) / 2, (size - 1) / 2, size, size,
-                         look_at([0.23, -0.17, -0.6], [0, 0, ST_Z]))
+    return PinholeCamera(
+        150, 150, (size - 1) / 2, (size - 1) / 2, size, size, look_at([0.23, -0.17, -0.6], [0, 0, ST_Z])
+    )
 
 
 @pytest.fixture(scope="module")

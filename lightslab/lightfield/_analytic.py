@@ -101,8 +101,10 @@ class AnalyticScene:
         X_uv = slab.uv.tex_to_xyzw(slab.index_to_uv(np.stack([ius, ivs], axis=-1)))
         out = np.empty((nv * nu, nt * ns, 3), dtype=np.uint8)
         _trace_slab(
-            self.table, np.asarray(self.background_rgb, float),
-            np.ascontiguousarray(X_uv.reshape(-1, 4)), np.ascontiguousarray(X_st.reshape(-1, 4)),
+            self.table,
+            np.asarray(self.background_rgb, float),
+            np.ascontiguousarray(X_uv.reshape(-1, 4)),
+            np.ascontiguousarray(X_st.reshape(-1, 4)),
             out,
         )
         return out.reshape(nv, nu, nt, ns, 3)
@@ -145,9 +147,7 @@ def _shade(row: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
             val += 0.5 + 0.5 * np.sin(2 * np.pi * arg + row[base + 3])
         rgb[c] = 127.5 * val
     if row[13] > 0.0:
-        cell = int(np.floor(q0 / row[13])) + int(np.floor(q1 / row[13])) + int(
-            np.floor(q2 / row[13])
-        )
+        cell = int(np.floor(q0 / row[13])) + int(np.floor(q1 / row[13])) + int(np.floor(q2 / row[13]))
         scale = 1.0 if cell % 2 == 0 else 0.35
         for c in range(3):
             rgb[c] *= scale
@@ -156,8 +156,14 @@ def _shade(row: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
 
 @nb.njit(cache=True)
 def _trace_one(
-    table: np.ndarray, bg: np.ndarray, ox: float, oy: float, oz: float,
-    dx: float, dy: float, dz: float,
+    table: np.ndarray,
+    bg: np.ndarray,
+    ox: float,
+    oy: float,
+    oz: float,
+    dx: float,
+    dy: float,
+    dz: float,
 ) -> tuple[float, float, float]:
     best = np.inf
     hit = -1
@@ -209,9 +215,7 @@ def _trace_one(
 
 
 @nb.njit(parallel=True, cache=True)
-def _trace(
-    table: np.ndarray, bg: np.ndarray, o: np.ndarray, d: np.ndarray, out: np.ndarray
-) -> None:
+def _trace(table: np.ndarray, bg: np.ndarray, o: np.ndarray, d: np.ndarray, out: np.ndarray) -> None:
     for i in nb.prange(o.shape[0]):
         r, g, b = _trace_one(table, bg, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2])
         out[i, 0], out[i, 1], out[i, 2] = r, g, b
@@ -254,14 +258,16 @@ def four_slab_box(
     H, h = half_uv, half_st
     # (uv corners, st corners) as in lightpack's unit4.lid: N, W, S, E.
     specs = [
-        ([[-H, -H, H], [H, -H, H], [H, H, H], [-H, H, H]],
-         [[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]]),
-        ([[H, -H, H], [H, -H, -H], [H, H, -H], [H, H, H]],
-         [[0, -h, h], [0, -h, -h], [0, h, -h], [0, h, h]]),
-        ([[H, -H, -H], [-H, -H, -H], [-H, H, -H], [H, H, -H]],
-         [[h, -h, 0], [-h, -h, 0], [-h, h, 0], [h, h, 0]]),
-        ([[-H, -H, -H], [-H, -H, H], [-H, H, H], [-H, H, -H]],
-         [[0, -h, -h], [0, -h, h], [0, h, h], [0, h, -h]]),
+        ([[-H, -H, H], [H, -H, H], [H, H, H], [-H, H, H]], [[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]]),
+        ([[H, -H, H], [H, -H, -H], [H, H, -H], [H, H, H]], [[0, -h, h], [0, -h, -h], [0, h, -h], [0, h, h]]),
+        (
+            [[H, -H, -H], [-H, -H, -H], [-H, H, -H], [H, H, -H]],
+            [[h, -h, 0], [-h, -h, 0], [-h, h, 0], [h, h, 0]],
+        ),
+        (
+            [[-H, -H, -H], [-H, -H, H], [-H, H, H], [-H, H, -H]],
+            [[0, -h, -h], [0, -h, h], [0, h, h], [0, h, -h]],
+        ),
     ]
     for name, (uvc, stc) in zip("NWSE", specs, strict=True):
         uvq = Quad(np.hstack([np.array(uvc, float), np.ones((4, 1))]), tex, f"{name} uv")

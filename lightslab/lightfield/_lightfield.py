@@ -28,9 +28,7 @@ class LightField:
 
     def __post_init__(self) -> None:
         if len(self.slabs) != len(self.samples):
-            raise GeometryError(
-                f"{len(self.slabs)} slabs but {len(self.samples)} sample arrays"
-            )
+            raise GeometryError(f"{len(self.slabs)} slabs but {len(self.samples)} sample arrays")
         for slab, arr in zip(self.slabs, self.samples, strict=True):
             want = slab.shape
             if tuple(arr.shape[:4]) != want or len(arr.shape) != 5:

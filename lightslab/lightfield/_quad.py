@@ -50,9 +50,7 @@ def _dlt_homography(src_h: F64, dst_h: F64) -> F64:
         else:
             centre = np.zeros(2)
             scale = 1.0 / max(np.abs(pts[:, :2]).max(), 1e-300)
-        return np.array(
-            [[scale, 0.0, -scale * centre[0]], [0.0, scale, -scale * centre[1]], [0, 0, 1.0]]
-        )
+        return np.array([[scale, 0.0, -scale * centre[0]], [0.0, scale, -scale * centre[1]], [0, 0, 1.0]])
 
     T_src = normaliser(src_h)
     T_dst = normaliser(dst_h)

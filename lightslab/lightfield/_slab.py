@@ -142,15 +142,10 @@ class LightSlab:
         X_uv, X_st = self.uvst_to_rays(uvst)
         d = X_uv[..., 3:4] * X_st[..., :3] - X_st[..., 3:4] * X_uv[..., :3]
         d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-        if self.uv.at_infinity:
-            origin = X_st[..., :3] / X_st[..., 3:4]
-        else:
-            origin = X_uv[..., :3] / X_uv[..., 3:4]
+        origin = X_st[..., :3] / X_st[..., 3:4] if self.uv.at_infinity else X_uv[..., :3] / X_uv[..., 3:4]
         return origin, d
 
-    def rays_to_uvst(
-        self, origin: ArrayLike, direction: ArrayLike
-    ) -> tuple[F64, NDArray[np.bool_]]:
+    def rays_to_uvst(self, origin: ArrayLike, direction: ArrayLike) -> tuple[F64, NDArray[np.bool_]]:
         """Rays (origin + lambda * direction, any lambda) -> (..., 4) (u, v, s, t) and a mask.
 
         The mask is True where the line crosses both quadrilaterals and is oriented from uv

@@ -185,7 +185,7 @@ def fetch_tagged(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: 
 
 
 @overload(fetch_tagged, inline="always")
-def _fetch_tagged_impl(src, k, iv, iu, row, col):  # type: ignore[no-untyped-def]  # noqa: ANN001
+def _fetch_tagged_impl(src, k, iv, iu, row, col):  # type: ignore[no-untyped-def]
     tag = next(iter(src.types[0].dtype.fields))
     fn = _FETCHERS[tag]
     if tag.endswith("|lanes"):

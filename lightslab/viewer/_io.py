@@ -33,9 +33,25 @@ def write_video(path: str | Path, frames: NDArray[np.uint8], fps: float = 15.0) 
 
         _n, h, w, _ = frames.shape
         cmd = [
-            "ffmpeg", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
-            "-s", f"{w}x{h}", "-r", f"{fps}", "-i", "-", "-pix_fmt", "yuv420p",
-            "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", str(p),
+            "ffmpeg",
+            "-y",
+            "-loglevel",
+            "error",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "-s",
+            f"{w}x{h}",
+            "-r",
+            f"{fps}",
+            "-i",
+            "-",
+            "-pix_fmt",
+            "yuv420p",
+            "-vf",
+            "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+            str(p),
         ]
         subprocess.run(cmd, input=np.ascontiguousarray(frames).tobytes(), check=True)
     else:

@@ -169,8 +169,21 @@ def _sample(
                 continue
             # Looking up from a uv offset keeps the focal plane: shift st the same way.
             _interp(
-                src, k, gu, gv, fc + dc * ou, fr + dr * ov,
-                nu, nv, ns, nt, mode, dc, dr, w, acc,
+                src,
+                k,
+                gu,
+                gv,
+                fc + dc * ou,
+                fr + dr * ov,
+                nu,
+                nv,
+                ns,
+                nt,
+                mode,
+                dc,
+                dr,
+                w,
+                acc,
             )
 
 
@@ -184,8 +197,14 @@ _FF = np.uint64(0xFF)
 
 @nb.njit(inline="always", cache=True)
 def _blend4(
-    p0: np.uint64, p1: np.uint64, p2: np.uint64, p3: np.uint64,
-    w0: np.uint64, w1: np.uint64, w2: np.uint64, w3: np.uint64,
+    p0: np.uint64,
+    p1: np.uint64,
+    p2: np.uint64,
+    p3: np.uint64,
+    w0: np.uint64,
+    w1: np.uint64,
+    w2: np.uint64,
+    w3: np.uint64,
 ) -> np.uint64:
     """Weighted sum of four samples in 16-bit lanes (``r | g << 16 | b << 32``) with 8-bit
     weights summing to 256: one multiply per sample covers all three channels (255 * 256 <
@@ -194,9 +213,7 @@ def _blend4(
 
 
 @nb.njit(inline="always", cache=True)
-def _bilinear_weights(
-    fa: float, fb: float
-) -> tuple[np.uint64, np.uint64, np.uint64, np.uint64]:
+def _bilinear_weights(fa: float, fb: float) -> tuple[np.uint64, np.uint64, np.uint64, np.uint64]:
     """Bilinear weights for fractional offsets (fa, fb) in [0, 1), quantised to 1/256 and
     summing to exactly 256: (w00, w10, w01, w11) with the first index along a."""
     wa = np.uint64(int(fa * 256.0 + 0.5))
@@ -207,8 +224,16 @@ def _bilinear_weights(
 
 @nb.njit(inline="always", cache=True)
 def _uvst_fast(
-    src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
-    nu: int, nv: int, ns: int, nt: int,
+    src: Any,
+    k: int,
+    fu: float,
+    fv: float,
+    fc: float,
+    fr: float,
+    nu: int,
+    nv: int,
+    ns: int,
+    nt: int,
 ) -> np.uint64:
     """Quadrilinear lookup with the focal plane on st and a pinhole aperture: the st
     footprint and weights are shared by the four uv samples. Integer (SWAR) blending with
@@ -227,24 +252,44 @@ def _uvst_fast(
     r1 = _clampi(int(r0f) + 1, nt)
     s00, s10, s01, s11 = _bilinear_weights(fc - c0f, fr - r0f)
     q00 = _blend4(
-        fetch_tagged(src, k, iv0, iu0, r0, c0), fetch_tagged(src, k, iv0, iu0, r0, c1),
-        fetch_tagged(src, k, iv0, iu0, r1, c0), fetch_tagged(src, k, iv0, iu0, r1, c1),
-        s00, s10, s01, s11,
+        fetch_tagged(src, k, iv0, iu0, r0, c0),
+        fetch_tagged(src, k, iv0, iu0, r0, c1),
+        fetch_tagged(src, k, iv0, iu0, r1, c0),
+        fetch_tagged(src, k, iv0, iu0, r1, c1),
+        s00,
+        s10,
+        s01,
+        s11,
     )
     q10 = _blend4(
-        fetch_tagged(src, k, iv0, iu1, r0, c0), fetch_tagged(src, k, iv0, iu1, r0, c1),
-        fetch_tagged(src, k, iv0, iu1, r1, c0), fetch_tagged(src, k, iv0, iu1, r1, c1),
-        s00, s10, s01, s11,
+        fetch_tagged(src, k, iv0, iu1, r0, c0),
+        fetch_tagged(src, k, iv0, iu1, r0, c1),
+        fetch_tagged(src, k, iv0, iu1, r1, c0),
+        fetch_tagged(src, k, iv0, iu1, r1, c1),
+        s00,
+        s10,
+        s01,
+        s11,
     )
     q01 = _blend4(
-        fetch_tagged(src, k, iv1, iu0, r0, c0), fetch_tagged(src, k, iv1, iu0, r0, c1),
-        fetch_tagged(src, k, iv1, iu0, r1, c0), fetch_tagged(src, k, iv1, iu0, r1, c1),
-        s00, s10, s01, s11,
+        fetch_tagged(src, k, iv1, iu0, r0, c0),
+        fetch_tagged(src, k, iv1, iu0, r0, c1),
+        fetch_tagged(src, k, iv1, iu0, r1, c0),
+        fetch_tagged(src, k, iv1, iu0, r1, c1),
+        s00,
+        s10,
+        s01,
+        s11,
     )
     q11 = _blend4(
-        fetch_tagged(src, k, iv1, iu1, r0, c0), fetch_tagged(src, k, iv1, iu1, r0, c1),
-        fetch_tagged(src, k, iv1, iu1, r1, c0), fetch_tagged(src, k, iv1, iu1, r1, c1),
-        s00, s10, s01, s11,
+        fetch_tagged(src, k, iv1, iu1, r0, c0),
+        fetch_tagged(src, k, iv1, iu1, r0, c1),
+        fetch_tagged(src, k, iv1, iu1, r1, c0),
+        fetch_tagged(src, k, iv1, iu1, r1, c1),
+        s00,
+        s10,
+        s01,
+        s11,
     )
     u00, u10, u01, u11 = _bilinear_weights(fu - u0f, fv - v0f)
     return _blend4(q00, q10, q01, q11, u00, u10, u01, u11)
@@ -252,8 +297,16 @@ def _uvst_fast(
 
 @nb.njit(inline="always", cache=True)
 def _uv_fast(
-    src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
-    nu: int, nv: int, ns: int, nt: int,
+    src: Any,
+    k: int,
+    fu: float,
+    fv: float,
+    fc: float,
+    fr: float,
+    nu: int,
+    nv: int,
+    ns: int,
+    nt: int,
 ) -> np.uint64:
     """Bilinear in uv, nearest in st (pinhole aperture, focal plane on st)."""
     u0f = math.floor(fu)
@@ -262,25 +315,41 @@ def _uv_fast(
     iu1 = _clampi(int(u0f) + 1, nu)
     iv0 = _clampi(int(v0f), nv)
     iv1 = _clampi(int(v0f) + 1, nv)
-    c = _clampi(int(math.floor(fc + 0.5)), ns)
-    r = _clampi(int(math.floor(fr + 0.5)), nt)
+    c = _clampi(math.floor(fc + 0.5), ns)
+    r = _clampi(math.floor(fr + 0.5), nt)
     u00, u10, u01, u11 = _bilinear_weights(fu - u0f, fv - v0f)
     return _blend4(
-        fetch_tagged(src, k, iv0, iu0, r, c), fetch_tagged(src, k, iv0, iu1, r, c),
-        fetch_tagged(src, k, iv1, iu0, r, c), fetch_tagged(src, k, iv1, iu1, r, c),
-        u00, u10, u01, u11,
+        fetch_tagged(src, k, iv0, iu0, r, c),
+        fetch_tagged(src, k, iv0, iu1, r, c),
+        fetch_tagged(src, k, iv1, iu0, r, c),
+        fetch_tagged(src, k, iv1, iu1, r, c),
+        u00,
+        u10,
+        u01,
+        u11,
     )
 
 
 @nb.njit(inline="always", cache=True)
 def _nearest_fast(
-    src: Any, k: int, fu: float, fv: float, fc: float, fr: float,
-    nu: int, nv: int, ns: int, nt: int,
+    src: Any,
+    k: int,
+    fu: float,
+    fv: float,
+    fc: float,
+    fr: float,
+    nu: int,
+    nv: int,
+    ns: int,
+    nt: int,
 ) -> np.uint64:
     return fetch_tagged(
-        src, k,
-        _clampi(math.floor(fv + 0.5), nv), _clampi(math.floor(fu + 0.5), nu),
-        _clampi(math.floor(fr + 0.5), nt), _clampi(math.floor(fc + 0.5), ns),
+        src,
+        k,
+        _clampi(math.floor(fv + 0.5), nv),
+        _clampi(math.floor(fu + 0.5), nu),
+        _clampi(math.floor(fr + 0.5), nt),
+        _clampi(math.floor(fc + 0.5), ns),
     )
 
 
@@ -417,20 +486,59 @@ def render_camera_kernel(
             fc = (P[k, P_AST] * fx + P[k, P_AST + 1] * fy + P[k, P_AST + 2]) * inv_s
             fr = (P[k, P_AST + 3] * fx + P[k, P_AST + 4] * fy + P[k, P_AST + 5]) * inv_s
             if fast == 2:
-                _store_packed(out, y, x, _uvst_fast(
-                    src, k, fu, fv, fc, fr,
-                    int(P[k, P_N]), int(P[k, P_N + 1]), int(P[k, P_N + 2]), int(P[k, P_N + 3]),
-                ))
+                _store_packed(
+                    out,
+                    y,
+                    x,
+                    _uvst_fast(
+                        src,
+                        k,
+                        fu,
+                        fv,
+                        fc,
+                        fr,
+                        int(P[k, P_N]),
+                        int(P[k, P_N + 1]),
+                        int(P[k, P_N + 2]),
+                        int(P[k, P_N + 3]),
+                    ),
+                )
             elif fast == 1:
-                _store_packed(out, y, x, _uv_fast(
-                    src, k, fu, fv, fc, fr,
-                    int(P[k, P_N]), int(P[k, P_N + 1]), int(P[k, P_N + 2]), int(P[k, P_N + 3]),
-                ))
+                _store_packed(
+                    out,
+                    y,
+                    x,
+                    _uv_fast(
+                        src,
+                        k,
+                        fu,
+                        fv,
+                        fc,
+                        fr,
+                        int(P[k, P_N]),
+                        int(P[k, P_N + 1]),
+                        int(P[k, P_N + 2]),
+                        int(P[k, P_N + 3]),
+                    ),
+                )
             elif fast == 0:
-                _store_packed(out, y, x, _nearest_fast(
-                    src, k, fu, fv, fc, fr,
-                    int(P[k, P_N]), int(P[k, P_N + 1]), int(P[k, P_N + 2]), int(P[k, P_N + 3]),
-                ))
+                _store_packed(
+                    out,
+                    y,
+                    x,
+                    _nearest_fast(
+                        src,
+                        k,
+                        fu,
+                        fv,
+                        fc,
+                        fr,
+                        int(P[k, P_N]),
+                        int(P[k, P_N + 1]),
+                        int(P[k, P_N + 2]),
+                        int(P[k, P_N + 3]),
+                    ),
+                )
             else:
                 _sample(src, P, k, fu, fv, fc, fr, mode, disparity, aperture, acc)
                 _store(out, y, x, acc)

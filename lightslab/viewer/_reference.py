@@ -16,9 +16,7 @@ def _margins(tex: NDArray[np.float64], edges: NDArray[np.float64]) -> NDArray[np
     return d.min(axis=-1)
 
 
-def render_camera_numpy(
-    lf: LightField, camera: PinholeCamera, mode: str = "uvst"
-) -> NDArray[np.uint8]:
+def render_camera_numpy(lf: LightField, camera: PinholeCamera, mode: str = "uvst") -> NDArray[np.uint8]:
     """Pinhole aperture, focal plane on st; float64 weights throughout."""
     if mode not in MODES:
         raise RenderError(f"unknown mode {mode!r}")
@@ -28,8 +26,7 @@ def render_camera_numpy(
     coords = np.zeros((H, W, 4))
     for k, slab in enumerate(lf.slabs):
         uvst, valid = camera_uvst(camera, slab)
-        m = np.minimum(_margins(uvst[..., :2], slab.uv.tex_edges),
-                       _margins(uvst[..., 2:], slab.st.tex_edges))
+        m = np.minimum(_margins(uvst[..., :2], slab.uv.tex_edges), _margins(uvst[..., 2:], slab.st.tex_edges))
         take = valid & (m > best_m)
         best[take] = k
         best_m[take] = m[take]

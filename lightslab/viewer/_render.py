@@ -117,8 +117,14 @@ def render_camera_full(
     coverage = np.empty((camera.height, camera.width), dtype=np.int32)
     bg = np.asarray(background_rgb or source.background_rgb, dtype=np.uint8)
     kn.render_camera_kernel(
-        tagged_src(source), P, out, mode_id, float(disparity),
-        int(aperture), bg, coverage,
+        tagged_src(source),
+        P,
+        out,
+        mode_id,
+        float(disparity),
+        int(aperture),
+        bg,
+        coverage,
     )
     return RenderResult(out, coverage)
 
@@ -165,7 +171,14 @@ def render_uv_view(
     P = slab_params(source.slabs, None)
     out = np.empty((nt, ns, 3), dtype=np.uint8)
     kn.render_grid_kernel(
-        tagged_src(source), P, slab, float(col), float(row), out, mode_id,
-        float(disparity), int(aperture),
+        tagged_src(source),
+        P,
+        slab,
+        float(col),
+        float(row),
+        out,
+        mode_id,
+        float(disparity),
+        int(aperture),
     )
     return out
