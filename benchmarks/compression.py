@@ -105,11 +105,11 @@ def label(s: CompressionSettings) -> str:
 
 # -- random access ---------------------------------------------------------------------------
 @nb.njit(cache=True)
-def _ra_loop(fetch: Any, src: Any, dims: Any, n: int, seed: int) -> np.uint32:
+def _ra_loop(fetch: Any, src: Any, dims: Any, n: int, seed: int) -> np.uint64:
     """``n`` fetches at uniformly random (k, iv, iu, row, col), drawn in the loop by
     xorshift64 and multiply-shift (no memory traffic, no division); returns an xor."""
     x = np.uint64(seed * 2 + 1)
-    acc = np.uint32(0)
+    acc = np.uint64(0)
     nsl = np.uint64(dims.shape[0])
     a, b, c = np.uint64(13), np.uint64(7), np.uint64(17)
     m16, s16, s32 = np.uint64(0xFFFF), np.uint64(16), np.uint64(32)
@@ -125,13 +125,13 @@ def _ra_loop(fetch: Any, src: Any, dims: Any, n: int, seed: int) -> np.uint32:
         x ^= x << c
         r = np.int64(((x & m16) * np.uint64(dims[k, 2])) >> s16)
         col = np.int64((((x >> s16) & m16) * np.uint64(dims[k, 3])) >> s16)
-        acc ^= fetch(src, k, iv, iu, r, col)
+        acc ^= np.uint64(fetch(src, k, iv, iu, r, col))
     return acc
 
 
 @nb.njit(parallel=True, cache=True)
 def _ra_parallel(fetch: Any, src: Any, dims: Any, n: int, threads: int) -> Any:
-    out = np.zeros(threads, np.uint32)
+    out = np.zeros(threads, np.uint64)
     for t in nb.prange(threads):
         out[t] = _ra_loop(fetch, src, dims, n // threads, t + 1)
     return out

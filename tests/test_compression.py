@@ -83,6 +83,14 @@ def _fetch_loop(fetch: Any, src: Any, q: Any) -> Any:
     return out
 
 
+@nb.njit(cache=True)
+def _fetch_loop64(fetch: Any, src: Any, q: Any) -> Any:
+    out = np.empty(q.shape[0], np.uint64)
+    for i in range(q.shape[0]):
+        out[i] = fetch(src, q[i, 0], q[i, 1], q[i, 2], q[i, 3], q[i, 4])
+    return out
+
+
 # -- round trip and random access -------------------------------------------------------------
 @pytest.mark.parametrize("mode", ["paper", "ordered", "ycc", "residual"])
 def test_round_trip_and_random_access(tmp_path: Path, mode: str) -> None:
@@ -106,8 +114,13 @@ def test_round_trip_and_random_access(tmp_path: Path, mode: str) -> None:
     ks = rng.integers(0, 2, n)
     q = np.stack([ks, rng.integers(0, 3, n), rng.integers(0, 5, n), rng.integers(0, 13, n),
                   rng.integers(0, 11, n)], axis=1).astype(np.int64)
-    got = unpack_rgb(_fetch_loop(src.numba_fetch, src.numba_src, q))
     want = np.stack([back.samples[int(k)][v, u, r, c] for k, v, u, r, c in q])
+    got = unpack_rgb(_fetch_loop(src.packed_fetch, src.packed_src, q))
+    # the renderer's form (lanes where the source says so) holds the same samples
+    got_r = _fetch_loop64(src.numba_fetch, src.numba_src, q)
+    if src.numba_fetch_lanes:
+        got_r = (got_r & 0xFF) | ((got_r >> 8) & 0xFF00) | ((got_r >> 16) & 0xFF0000)
+    assert np.array_equal(unpack_rgb(got_r.astype(np.uint32)), want)
     assert np.array_equal(got, want)
 
 

@@ -3,6 +3,7 @@
 See each module's docstring for its conventions (pixel centres, frames, units).
 """
 
+from ._analytic import AnalyticScene, four_slab_box
 from ._camera import (
     CameraError,
     PinholeCamera,
@@ -14,21 +15,6 @@ from ._camera import (
 from ._lightfield import LightField
 from ._quad import GeometryError, Quad
 from ._slab import LightSlab, axis_affine
-
-__all__ = [
-    "CameraError",
-    "GeometryError",
-    "LightField",
-    "LightSlab",
-    "PinholeCamera",
-    "Quad",
-    "SlabPixelMap",
-    "axis_affine",
-    "camera_uvst",
-    "look_at",
-    "slab_pixel_map",
-]
-
 from ._source import (
     RawSource,
     SampleSource,
@@ -36,13 +22,18 @@ from ._source import (
     fetch_raw,
     fetch_tagged,
     pack_rgb,
+    spread_rgb,
     tagged_src,
     unpack_rgb,
 )
-
-__all__ += ["RawSource", "SampleSource", "as_source", "fetch_raw", "fetch_tagged", "pack_rgb", "tagged_src", "unpack_rgb"]
-
-from ._vq import (  # noqa: E402
+from ._store import (
+    LightFieldStore,
+    StoreError,
+    image_checksum,
+    open_lightfield,
+    save_lightfield,
+)
+from ._vq import (
     VQSource,
     VQStage,
     fetch_vq,
@@ -53,27 +44,40 @@ from ._vq import (  # noqa: E402
     fetch_vq_pow2,
 )
 
-__all__ += [
+__all__ = [
+    "AnalyticScene",
+    "CameraError",
+    "GeometryError",
+    "LightField",
+    "LightFieldStore",
+    "LightSlab",
+    "PinholeCamera",
+    "Quad",
+    "RawSource",
+    "SampleSource",
+    "SlabPixelMap",
+    "StoreError",
     "VQSource",
     "VQStage",
+    "as_source",
+    "axis_affine",
+    "camera_uvst",
+    "fetch_raw",
+    "fetch_tagged",
     "fetch_vq",
     "fetch_vq2_2222",
     "fetch_vq2_pow2",
     "fetch_vq_2222",
     "fetch_vq_multi",
     "fetch_vq_pow2",
+    "four_slab_box",
+    "image_checksum",
+    "look_at",
+    "open_lightfield",
+    "pack_rgb",
+    "save_lightfield",
+    "slab_pixel_map",
+    "spread_rgb",
+    "tagged_src",
+    "unpack_rgb",
 ]
-
-from ._analytic import AnalyticScene, four_slab_box
-
-__all__ += ["AnalyticScene", "four_slab_box"]
-
-from ._store import (  # noqa: E402
-    LightFieldStore,
-    StoreError,
-    image_checksum,
-    open_lightfield,
-    save_lightfield,
-)
-
-__all__ += ["LightFieldStore", "StoreError", "image_checksum", "open_lightfield", "save_lightfield"]

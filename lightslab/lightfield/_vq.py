@@ -435,20 +435,45 @@ class VQSource:
                     return False
         return True
 
+    # -- the SampleSource protocol (what the renderer reads) ---------------------------
+    @property
+    def packed_fetch(self) -> Any:
+        """``fetch`` returning packed uint32 ``r | g << 8 | b << 16`` (with
+        :attr:`packed_src`); decoding and random-access tests use this form."""
+        return self._numba[0]
+
+    @property
+    def packed_src(self) -> tuple[Any, ...]:
+        return self._numba[1]
+
+    @property
+    def numba_fetch_lanes(self) -> bool:
+        """True when :attr:`numba_fetch` returns uint64 lanes ``r | g << 16 | b << 32``
+        (the renderer's blending form: the 2x2x2x2 paths store their codebook so, which
+        saves the spreading of every fetched sample)."""
+        return self._numba[0] is fetch_vq_2222
+
+    @cached_property
+    def _lanes_src(self) -> tuple[Any, ...]:
+        idx, cb, meta = self._numba[1]
+        c = cb.astype(np.uint64)
+        lanes = (c & 0xFF) | ((c & 0xFF00) << np.uint64(8)) | ((c & 0xFF0000) << np.uint64(16))
+        return (idx, lanes, meta)
+
     @property
     def numba_fetch(self) -> Any:
         return self._numba[0]
 
     @property
     def numba_src(self) -> tuple[Any, ...]:
-        return self._numba[1]
+        return self._lanes_src if self.numba_fetch_lanes else self._numba[1]
 
     # -- full decode ---------------------------------------------------------------------
     def decode_slab_packed(self, k: int) -> NDArray[np.uint32]:
-        """Slab ``k`` fully dequantised, packed RGB ``(NV, NU, NT, NS)`` uint32 (uses the
-        same ``fetch`` as the renderer, so both always agree)."""
+        """Slab ``k`` fully dequantised, packed RGB ``(NV, NU, NT, NS)`` uint32 (the same
+        ``fetch`` code and data as the renderer reads, so both always agree)."""
         nv, nu, nt, ns = self.slabs[k].shape
-        return _decode_slab(self.numba_fetch, self.numba_src, k, nv, nu, nt, ns)
+        return _decode_slab(self.packed_fetch, self.packed_src, k, nv, nu, nt, ns)
 
     def decode_slab(self, k: int) -> NDArray[np.uint8]:
         """Slab ``k`` fully dequantised, ``(NV, NU, NT, NS, 3)`` uint8 RGB."""
@@ -465,5 +490,5 @@ class VQSource:
 
     def fetch_many(self, kvurc: NDArray[np.int64]) -> NDArray[np.uint32]:
         """Random access: packed RGB of samples ``kvurc`` (N, 5) ``(k, iv, iu, row, col)``."""
-        return fetch_many(self.numba_fetch, self.numba_src, np.ascontiguousarray(kvurc,
-                                                                                  np.int64))
+        return fetch_many(self.packed_fetch, self.packed_src,
+                          np.ascontiguousarray(kvurc, np.int64))
