@@ -97,7 +97,13 @@ def test_transient_faults_are_retried(kind: str, turntable: ModbusAxis,
     turntable.wait_settled(5.0)
     twin.faults.inject(kind, count=2, value=0.3)
     assert turntable.position() == pytest.approx(0.5, abs=2e-3)
+    # RTU has no transaction id: a late reply may answer the retry while the twin is still
+    # taking the second fault, so wait (bounded) for it to be consumed.
+    deadline = time.monotonic() + 3.0
+    while twin.faults.fired[kind] < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert twin.faults.fired[kind] == 2
+    assert turntable.position() == pytest.approx(0.5, abs=2e-3)
 
 
 def test_busy_exception_is_retried_other_codes_are_typed(turntable: ModbusAxis,
