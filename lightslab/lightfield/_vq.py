@@ -449,9 +449,10 @@ class VQSource:
     @property
     def numba_fetch_lanes(self) -> bool:
         """True when :attr:`numba_fetch` returns uint64 lanes ``r | g << 16 | b << 32``
-        (the renderer's blending form: the 2x2x2x2 paths store their codebook so, which
-        saves the spreading of every fetched sample)."""
-        return self._numba[0] is fetch_vq_2222
+        (the renderer's blending form: the one-stage power-of-two paths, and two stages fused
+        into one product codebook, store their codebook so, which saves spreading every
+        fetched sample)."""
+        return self._numba[0] is fetch_vq_2222 or self._numba[0] is fetch_vq_pow2
 
     @cached_property
     def _lanes_src(self) -> tuple[Any, ...]:
