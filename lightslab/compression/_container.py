@@ -14,9 +14,11 @@ Layout (little-endian)::
         payload  clen bytes             entropy-coded (zstd or gzip) raw bytes
     trailer b"LFZE" + u64 total file length
 
-Sections: per stage its codebook (``(K, n, 3)`` int16, then entropy-coded), then per stage
-and slab the index array (uint8 when K <= 256, else uint16, little-endian; the paper's
-padding of log2 K bits to whole bytes), optionally as byte planes (all high bytes first).
+Sections: per stage its codebook (``(K, n, 3)`` decoded sample values: uint8 when they all
+lie in 0..255, as the paper's 8-bit elements, else int16 as two byte planes, high bytes
+first), then per stage and slab the index array (uint8 when K <= 256, else uint16
+little-endian: the paper's padding of log2 K bits to whole bytes), its axes stored in the
+header's ``index_order`` (optionally as byte planes). Every section is entropy-coded alone.
 Loading is the paper's stage 1 (entropy decoding); anything truncated, bit-flipped or
 inconsistent raises :class:`LfzError` naming the file and section.
 """

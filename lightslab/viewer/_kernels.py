@@ -223,6 +223,29 @@ def _bilinear_weights(fa: float, fb: float) -> tuple[np.uint64, np.uint64, np.ui
 
 
 @nb.njit(inline="always", cache=True)
+def _st_bilinear(
+    src: Any,
+    k: int,
+    iv: int,
+    iu: int,
+    r0: int,
+    r1: int,
+    c0: int,
+    c1: int,
+    w00: np.uint64,
+    w10: np.uint64,
+    w01: np.uint64,
+    w11: np.uint64,
+) -> np.uint64:
+    """Bilinear st lookup in one uv sample's image."""
+    return _blend4(
+        fetch_tagged(src, k, iv, iu, r0, c0), fetch_tagged(src, k, iv, iu, r0, c1),
+        fetch_tagged(src, k, iv, iu, r1, c0), fetch_tagged(src, k, iv, iu, r1, c1),
+        w00, w10, w01, w11,
+    )  # fmt: skip
+
+
+@nb.njit(inline="always", cache=True)
 def _uvst_fast(
     src: Any,
     k: int,
@@ -251,46 +274,10 @@ def _uvst_fast(
     r0 = _clampi(int(r0f), nt)
     r1 = _clampi(int(r0f) + 1, nt)
     s00, s10, s01, s11 = _bilinear_weights(fc - c0f, fr - r0f)
-    q00 = _blend4(
-        fetch_tagged(src, k, iv0, iu0, r0, c0),
-        fetch_tagged(src, k, iv0, iu0, r0, c1),
-        fetch_tagged(src, k, iv0, iu0, r1, c0),
-        fetch_tagged(src, k, iv0, iu0, r1, c1),
-        s00,
-        s10,
-        s01,
-        s11,
-    )
-    q10 = _blend4(
-        fetch_tagged(src, k, iv0, iu1, r0, c0),
-        fetch_tagged(src, k, iv0, iu1, r0, c1),
-        fetch_tagged(src, k, iv0, iu1, r1, c0),
-        fetch_tagged(src, k, iv0, iu1, r1, c1),
-        s00,
-        s10,
-        s01,
-        s11,
-    )
-    q01 = _blend4(
-        fetch_tagged(src, k, iv1, iu0, r0, c0),
-        fetch_tagged(src, k, iv1, iu0, r0, c1),
-        fetch_tagged(src, k, iv1, iu0, r1, c0),
-        fetch_tagged(src, k, iv1, iu0, r1, c1),
-        s00,
-        s10,
-        s01,
-        s11,
-    )
-    q11 = _blend4(
-        fetch_tagged(src, k, iv1, iu1, r0, c0),
-        fetch_tagged(src, k, iv1, iu1, r0, c1),
-        fetch_tagged(src, k, iv1, iu1, r1, c0),
-        fetch_tagged(src, k, iv1, iu1, r1, c1),
-        s00,
-        s10,
-        s01,
-        s11,
-    )
+    q00 = _st_bilinear(src, k, iv0, iu0, r0, r1, c0, c1, s00, s10, s01, s11)
+    q10 = _st_bilinear(src, k, iv0, iu1, r0, r1, c0, c1, s00, s10, s01, s11)
+    q01 = _st_bilinear(src, k, iv1, iu0, r0, r1, c0, c1, s00, s10, s01, s11)
+    q11 = _st_bilinear(src, k, iv1, iu1, r0, r1, c0, c1, s00, s10, s01, s11)
     u00, u10, u01, u11 = _bilinear_weights(fu - u0f, fv - v0f)
     return _blend4(q00, q10, q01, q11, u00, u10, u01, u11)
 
@@ -485,63 +472,21 @@ def render_camera_kernel(
             fv = (P[k, P_AUV + 3] * fx + P[k, P_AUV + 4] * fy + P[k, P_AUV + 5]) * inv_u
             fc = (P[k, P_AST] * fx + P[k, P_AST + 1] * fy + P[k, P_AST + 2]) * inv_s
             fr = (P[k, P_AST + 3] * fx + P[k, P_AST + 4] * fy + P[k, P_AST + 5]) * inv_s
+            nu = int(P[k, P_N])
+            nv = int(P[k, P_N + 1])
+            ns = int(P[k, P_N + 2])
+            nt = int(P[k, P_N + 3])
             if fast == 2:
-                _store_packed(
-                    out,
-                    y,
-                    x,
-                    _uvst_fast(
-                        src,
-                        k,
-                        fu,
-                        fv,
-                        fc,
-                        fr,
-                        int(P[k, P_N]),
-                        int(P[k, P_N + 1]),
-                        int(P[k, P_N + 2]),
-                        int(P[k, P_N + 3]),
-                    ),
-                )
+                p = _uvst_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
             elif fast == 1:
-                _store_packed(
-                    out,
-                    y,
-                    x,
-                    _uv_fast(
-                        src,
-                        k,
-                        fu,
-                        fv,
-                        fc,
-                        fr,
-                        int(P[k, P_N]),
-                        int(P[k, P_N + 1]),
-                        int(P[k, P_N + 2]),
-                        int(P[k, P_N + 3]),
-                    ),
-                )
+                p = _uv_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
             elif fast == 0:
-                _store_packed(
-                    out,
-                    y,
-                    x,
-                    _nearest_fast(
-                        src,
-                        k,
-                        fu,
-                        fv,
-                        fc,
-                        fr,
-                        int(P[k, P_N]),
-                        int(P[k, P_N + 1]),
-                        int(P[k, P_N + 2]),
-                        int(P[k, P_N + 3]),
-                    ),
-                )
+                p = _nearest_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
             else:
                 _sample(src, P, k, fu, fv, fc, fr, mode, disparity, aperture, acc)
                 _store(out, y, x, acc)
+                continue
+            _store_packed(out, y, x, p)
 
 
 @nb.njit(parallel=True, cache=True)
