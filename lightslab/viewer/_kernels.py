@@ -457,36 +457,51 @@ def render_camera_kernel(
                     j = owner[x]
                     if j < 0 or _margin(P, k, x, fy) > _margin(P, j, x, fy):
                         owner[x] = k
-        for x in range(W):
-            k = owner[x]
+        x_run = 0
+        while x_run < W:
+            # Runs of pixels drawn from one slab share their parameters: load them once.
+            k = owner[x_run]
+            x_end = x_run + 1
+            while x_end < W and owner[x_end] == k:
+                x_end += 1
             if k < 0:
-                out[y, x, 0] = background[0]
-                out[y, x, 1] = background[1]
-                out[y, x, 2] = background[2]
+                for x in range(x_run, x_end):
+                    out[y, x, 0] = background[0]
+                    out[y, x, 1] = background[1]
+                    out[y, x, 2] = background[2]
+                x_run = x_end
                 continue
-            fx = float(x)
-            inv_u = 1.0 / (P[k, P_AUV + 6] * fx + P[k, P_AUV + 7] * fy + P[k, P_AUV + 8])
-            inv_s = 1.0 / (P[k, P_AST + 6] * fx + P[k, P_AST + 7] * fy + P[k, P_AST + 8])
-            # Rows 0-1 of the maps give continuous sample indices directly (see slab_params).
-            fu = (P[k, P_AUV] * fx + P[k, P_AUV + 1] * fy + P[k, P_AUV + 2]) * inv_u
-            fv = (P[k, P_AUV + 3] * fx + P[k, P_AUV + 4] * fy + P[k, P_AUV + 5]) * inv_u
-            fc = (P[k, P_AST] * fx + P[k, P_AST + 1] * fy + P[k, P_AST + 2]) * inv_s
-            fr = (P[k, P_AST + 3] * fx + P[k, P_AST + 4] * fy + P[k, P_AST + 5]) * inv_s
+            a0, a2 = P[k, P_AUV], P[k, P_AUV + 2] + P[k, P_AUV + 1] * fy
+            a3, a5 = P[k, P_AUV + 3], P[k, P_AUV + 5] + P[k, P_AUV + 4] * fy
+            a6, a8 = P[k, P_AUV + 6], P[k, P_AUV + 8] + P[k, P_AUV + 7] * fy
+            b0, b2 = P[k, P_AST], P[k, P_AST + 2] + P[k, P_AST + 1] * fy
+            b3, b5 = P[k, P_AST + 3], P[k, P_AST + 5] + P[k, P_AST + 4] * fy
+            b6, b8 = P[k, P_AST + 6], P[k, P_AST + 8] + P[k, P_AST + 7] * fy
             nu = int(P[k, P_N])
             nv = int(P[k, P_N + 1])
             ns = int(P[k, P_N + 2])
             nt = int(P[k, P_N + 3])
-            if fast == 2:
-                p = _uvst_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
-            elif fast == 1:
-                p = _uv_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
-            elif fast == 0:
-                p = _nearest_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
-            else:
-                _sample(src, P, k, fu, fv, fc, fr, mode, disparity, aperture, acc)
-                _store(out, y, x, acc)
-                continue
-            _store_packed(out, y, x, p)
+            for x in range(x_run, x_end):
+                fx = float(x)
+                inv_u = 1.0 / (a6 * fx + a8)
+                inv_s = 1.0 / (b6 * fx + b8)
+                # Rows 0-1 of the maps give continuous sample indices (see slab_params).
+                fu = (a0 * fx + a2) * inv_u
+                fv = (a3 * fx + a5) * inv_u
+                fc = (b0 * fx + b2) * inv_s
+                fr = (b3 * fx + b5) * inv_s
+                if fast == 2:
+                    p = _uvst_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
+                elif fast == 1:
+                    p = _uv_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
+                elif fast == 0:
+                    p = _nearest_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
+                else:
+                    _sample(src, P, k, fu, fv, fc, fr, mode, disparity, aperture, acc)
+                    _store(out, y, x, acc)
+                    continue
+                _store_packed(out, y, x, p)
+            x_run = x_end
 
 
 @nb.njit(parallel=True, cache=True)
