@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import typer
 
-from . import _demo, _formats, _render
+from . import _calibrate, _compress, _demo, _formats, _render, _rig, _sim
 
 app = typer.Typer(
     name="lightslab",
@@ -15,25 +15,9 @@ app = typer.Typer(
     pretty_exceptions_show_locals=False,
 )
 
-for _module in (_formats, _render, _demo):
+# _sim before _rig: `sim twin` attaches to the `sim` group.
+for _module in (_formats, _render, _compress, _sim, _rig, _calibrate, _demo):
     _module.register(app)
-
-
-def _register_optional() -> None:
-    """Command groups of the upper layers; each module registers its own commands."""
-    import importlib
-
-    for name in ("_compress", "_sim", "_rig", "_calibrate"):
-        try:
-            module = importlib.import_module(f"{__name__}.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"{__name__}.{name}":
-                raise
-            continue
-        module.register(app)
-
-
-_register_optional()
 
 
 def main() -> None:

@@ -353,9 +353,6 @@ def register(app: typer.Typer) -> None:
                           no_args_is_help=True)
     rig_app.command("check")(rig_check)
     app.add_typer(rig_app, name="rig")
-    try:  # the simulation's `sim` group, when it exists, gets the `twin` command
-        from ._sim import sim_app
-    except ImportError:
-        sim_app = typer.Typer(name="sim", help="Simulated devices.", no_args_is_help=True)
-        app.add_typer(sim_app, name="sim")
+    from ._sim import sim_app  # the simulation's `sim` group gets the `twin` command
+
     sim_app.command("twin")(sim_twin)
