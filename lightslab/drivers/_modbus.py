@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
+from pymodbus.client.mixin import ModbusClientMixin
 from pymodbus.exceptions import ModbusException
 
 from ._errors import AlarmError, CommandRejected, CommunicationError, DeviceTimeout, SoftLimitError
@@ -62,13 +63,12 @@ class ModbusRegisterMap:
 
 
 def _split32(value: int) -> list[int]:
-    value &= 0xFFFFFFFF
-    return [value >> 16, value & 0xFFFF]
+    """Signed 32-bit counts -> two registers, high word first (pymodbus's INT32 layout)."""
+    return ModbusClientMixin.convert_to_registers(int(value), ModbusClientMixin.DATATYPE.INT32)
 
 
 def _join32(hi: int, lo: int) -> int:
-    value = (hi << 16) | lo
-    return value - (1 << 32) if value & 0x80000000 else value
+    return int(ModbusClientMixin.convert_from_registers([hi, lo], ModbusClientMixin.DATATYPE.INT32))
 
 
 class ModbusBus:

@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass, field
 from functools import partial
 
+from pymodbus.client.mixin import ModbusClientMixin
 from pymodbus.constants import ExcCodes
 from pymodbus.framer import FramerType
 from pymodbus.server import ModbusSerialServer, ModbusTcpServer
@@ -101,13 +102,12 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 
 
 def _split32(value: int) -> list[int]:
-    value &= 0xFFFFFFFF
-    return [value >> 16, value & 0xFFFF]
+    """Signed 32-bit counts -> two registers, high word first (pymodbus's INT32 layout)."""
+    return ModbusClientMixin.convert_to_registers(int(value), ModbusClientMixin.DATATYPE.INT32)
 
 
 def _join32(hi: int, lo: int) -> int:
-    value = (hi << 16) | lo
-    return value - (1 << 32) if value & 0x80000000 else value
+    return int(ModbusClientMixin.convert_from_registers([hi, lo], ModbusClientMixin.DATATYPE.INT32))
 
 
 class ModbusTwin:
