@@ -68,7 +68,9 @@ def _split32(value: int) -> list[int]:
 
 
 def _join32(hi: int, lo: int) -> int:
-    return int(ModbusClientMixin.convert_from_registers([hi, lo], ModbusClientMixin.DATATYPE.INT32))
+    value = ModbusClientMixin.convert_from_registers([hi, lo], ModbusClientMixin.DATATYPE.INT32)
+    assert isinstance(value, int)
+    return value
 
 
 class ModbusBus:

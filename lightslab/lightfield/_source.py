@@ -13,7 +13,11 @@ no full decompression.
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numba as nb
@@ -161,8 +165,19 @@ def as_source(obj: LightField | SampleSource) -> SampleSource:
 _FETCHERS: dict[str, Any] = {}
 
 
+@functools.cache
+def _module_digest(module_name: str) -> str:
+    """Hash of a module's source: numba's cache only watches the kernel's own file, so the
+    fetch's module (and this one) are folded into the kernel's argument types instead; an
+    edit to either then compiles afresh rather than reusing a stale kernel."""
+    module = sys.modules[module_name]
+    text = Path(module.__file__ or "").read_bytes() if getattr(module, "__file__", None) else b""
+    return hashlib.sha1(text + Path(__file__).read_bytes()).hexdigest()[:12]
+
+
 def fetch_tag(fetch: Any) -> str:
-    return f"{fetch.py_func.__module__}.{fetch.py_func.__qualname__}"
+    module = fetch.py_func.__module__
+    return f"{module}.{fetch.py_func.__qualname__}@{_module_digest(module)}"
 
 
 def tagged_src(source: SampleSource) -> tuple[Any, ...]:
