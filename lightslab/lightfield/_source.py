@@ -180,7 +180,17 @@ def fetch_tag(fetch: Any) -> str:
     return f"{module}.{fetch.py_func.__qualname__}@{_module_digest(module)}"
 
 
-def tagged_src(source: SampleSource) -> tuple[Any, ...]:
+class FetchSource(Protocol):
+    """The part of a :class:`SampleSource` compiled loops need: a fetch and its data."""
+
+    @property
+    def numba_fetch(self) -> Any: ...
+
+    @property
+    def numba_src(self) -> tuple[Any, ...]: ...
+
+
+def tagged_src(source: FetchSource) -> tuple[Any, ...]:
     """``(header, *source.numba_src)`` for kernels that call :func:`fetch_tagged` (flat:
     parallel kernels take tuples of arrays, not nested tuples)."""
     fetch = source.numba_fetch

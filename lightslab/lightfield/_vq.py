@@ -57,7 +57,7 @@ from numpy.typing import NDArray
 from ._lightfield import LightField
 from ._quad import GeometryError
 from ._slab import LightSlab
-from ._source import unpack_rgb
+from ._source import fetch_tagged, tagged_src, unpack_rgb
 
 Tile = tuple[int, int, int, int]
 LANE_BIAS = 1024
@@ -114,9 +114,7 @@ def _axis_table(n: int, size: int, stride_tiles: int, stride_off: int) -> NDArra
 
 
 @nb.njit(inline="always", cache=True)
-def fetch_vq_pow2(
-    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
-) -> np.uint32:
+def fetch_vq_pow2(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
     """One-stage VQ, unsheared power-of-two tiles: shifts and masks, then two loads.
 
     ``meta[k] = (idx_offset, NUt, NTt, NSt, log2 V, log2 U, log2 T, log2 S)``.
@@ -126,42 +124,38 @@ def fetch_vq_pow2(
     lu = meta[k, 5]
     lt = meta[k, 6]
     ls = meta[k, 7]
-    tile = (((iv >> lv) * meta[k, 1] + (iu >> lu)) * meta[k, 2] + (row >> lt)) * meta[k, 3] + (
-        col >> ls
-    )
-    off = (((((iv & ((1 << lv) - 1)) << lu) | (iu & ((1 << lu) - 1))) << lt
-            | (row & ((1 << lt) - 1))) << ls) | (col & ((1 << ls) - 1))
+    tile = (((iv >> lv) * meta[k, 1] + (iu >> lu)) * meta[k, 2] + (row >> lt)) * meta[k, 3] + (col >> ls)
+    off = (
+        ((((iv & ((1 << lv) - 1)) << lu) | (iu & ((1 << lu) - 1))) << lt | (row & ((1 << lt) - 1))) << ls
+    ) | (col & ((1 << ls) - 1))
     code = np.int64(idx[meta[k, 0] + tile])
     return cb[(code << (lv + lu + lt + ls)) + off]
 
 
 @nb.njit(inline="always", cache=True)
-def fetch_vq_2222(
-    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
-) -> np.uint32:
+def fetch_vq_2222(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
     """One-stage VQ on the paper's unsheared 2x2x2x2 tiles: constant shifts, two loads.
 
     ``meta[k] = (idx_offset, tile stride of iv, of iu, of row)`` (column stride 1).
     """
     idx, cb, meta = src
-    tile = (meta[k, 0] + (iv >> 1) * meta[k, 1] + (iu >> 1) * meta[k, 2]
-            + (row >> 1) * meta[k, 3] + (col >> 1))
+    tile = meta[k, 0] + (iv >> 1) * meta[k, 1] + (iu >> 1) * meta[k, 2] + (row >> 1) * meta[k, 3] + (col >> 1)
     off = ((iv & 1) << 3) | ((iu & 1) << 2) | ((row & 1) << 1) | (col & 1)
     # unsigned subscripts: no negative-index wraparound test on the hot path
     return cb[np.uint64((np.int64(idx[np.uint64(tile)]) << 4) | off)]
 
 
 @nb.njit(inline="always", cache=True)
-def fetch_vq2_2222(
-    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
-) -> np.uint32:
+def fetch_vq2_2222(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
     """Two-stage residual VQ on unsheared 2x2x2x2 tiles (same grid for both stages):
     ``meta[k] = (idx_offset stage 1, strides.., idx_offset stage 2, cb offset stage 2)``."""
     idx, cb, meta = src
     t = (iv >> 1) * meta[k, 1] + (iu >> 1) * meta[k, 2] + (row >> 1) * meta[k, 3] + (col >> 1)
     off = ((iv & 1) << 3) | ((iu & 1) << 2) | ((row & 1) << 1) | (col & 1)
-    acc = cb[(np.int64(idx[meta[k, 0] + t]) << 4) | off] + cb[
-        meta[k, 5] + ((np.int64(idx[meta[k, 4] + t]) << 4) | off)]
+    acc = (
+        cb[(np.int64(idx[meta[k, 0] + t]) << 4) | off]
+        + cb[meta[k, 5] + ((np.int64(idx[meta[k, 4] + t]) << 4) | off)]
+    )
     r = (acc & 0xFFFF) - 2 * 1024
     g = ((acc >> 16) & 0xFFFF) - 2 * 1024
     b = ((acc >> 32) & 0xFFFF) - 2 * 1024
@@ -172,31 +166,30 @@ def fetch_vq2_2222(
 
 
 @nb.njit(inline="always", cache=True)
-def _lanes_pow2(idx: Any, cb: Any, m: Any, r: int, iv: int, iu: int, row: int, col: int
-                ) -> np.int64:
+def _lanes_pow2(idx: Any, cb: Any, m: Any, r: int, iv: int, iu: int, row: int, col: int) -> np.int64:
     # scalar reads only: a row view (m[r]) would cost atomic refcounts in parallel kernels
     lv = m[r, 4]
     lu = m[r, 5]
     lt = m[r, 6]
     ls = m[r, 7]
     tile = (((iv >> lv) * m[r, 1] + (iu >> lu)) * m[r, 2] + (row >> lt)) * m[r, 3] + (col >> ls)
-    off = (((((iv & ((1 << lv) - 1)) << lu) | (iu & ((1 << lu) - 1))) << lt
-            | (row & ((1 << lt) - 1))) << ls) | (col & ((1 << ls) - 1))
+    off = (
+        ((((iv & ((1 << lv) - 1)) << lu) | (iu & ((1 << lu) - 1))) << lt | (row & ((1 << lt) - 1))) << ls
+    ) | (col & ((1 << ls) - 1))
     code = np.int64(idx[m[r, 0] + tile])
     return cb[m[r, 8] + (code << (lv + lu + lt + ls)) + off]
 
 
 @nb.njit(inline="always", cache=True)
-def fetch_vq2_pow2(
-    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
-) -> np.uint32:
+def fetch_vq2_pow2(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
     """Two-stage residual VQ, unsheared power-of-two tiles: two (index, codeword) pairs,
     lanes added, unbiased and clamped. ``meta`` rows as :func:`fetch_vq_pow2` plus the
     stage's codebook offset; stage 2's rows follow stage 1's."""
     idx, cb, meta = src
     n = meta.shape[0] // 2
     acc = _lanes_pow2(idx, cb, meta, k, iv, iu, row, col) + _lanes_pow2(
-        idx, cb, meta, n + k, iv, iu, row, col)
+        idx, cb, meta, n + k, iv, iu, row, col
+    )
     r = (acc & 0xFFFF) - 2 * 1024
     g = ((acc >> 16) & 0xFFFF) - 2 * 1024
     b = ((acc >> 32) & 0xFFFF) - 2 * 1024
@@ -221,9 +214,7 @@ def fetch_vq(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int)
 
 
 @nb.njit(inline="always", cache=True)
-def fetch_vq_multi(
-    src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
-) -> np.uint32:
+def fetch_vq_multi(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
     """Residual multi-stage VQ sample: sum of each stage's codeword sample, clamped."""
     idx, cb, tab, meta, n_slabs = src
     acc = np.int64(0)
@@ -248,26 +239,53 @@ def fetch_vq_multi(
     return np.uint32(r | (g << 8) | (b << 16))
 
 
+@nb.njit(inline="always", cache=True)
+def _lanes_to_packed(lanes: np.uint64) -> np.uint32:
+    return np.uint32(
+        (lanes & np.uint64(0xFF))
+        | ((lanes >> np.uint64(8)) & np.uint64(0xFF00))
+        | ((lanes >> np.uint64(16)) & np.uint64(0xFF0000))
+    )
+
+
+# Both loops read through ``fetch_tagged`` (the source kind is in ``src``'s type), so they
+# stay in numba's disk cache instead of recompiling in every process.
 @nb.njit(parallel=True, cache=True)
-def _decode_slab(fetch: Any, src: Any, k: int, nv: int, nu: int, nt: int, ns: int) -> Any:
+def _decode_slab(src: Any, k: int, nv: int, nu: int, nt: int, ns: int) -> Any:
     out = np.empty((nv, nu, nt, ns), dtype=np.uint32)
     for i in nb.prange(nv * nu):
         iv = i // nu
         iu = i % nu
         for r in range(nt):
             for c in range(ns):
-                out[iv, iu, r, c] = fetch(src, k, iv, iu, r, c)
+                out[iv, iu, r, c] = _lanes_to_packed(fetch_tagged(src, k, iv, iu, r, c))
     return out
 
 
 @nb.njit(parallel=True, cache=True)
-def fetch_many(fetch: Any, src: Any, kvurc: Any) -> Any:
-    """Fetch samples at ``kvurc`` (N, 5) int64 ``(k, iv, iu, row, col)`` -> (N,) uint32."""
+def _fetch_many(src: Any, kvurc: Any) -> Any:
     n = kvurc.shape[0]
     out = np.empty(n, dtype=np.uint32)
     for i in nb.prange(n):
-        out[i] = fetch(src, kvurc[i, 0], kvurc[i, 1], kvurc[i, 2], kvurc[i, 3], kvurc[i, 4])
+        out[i] = _lanes_to_packed(
+            fetch_tagged(src, kvurc[i, 0], kvurc[i, 1], kvurc[i, 2], kvurc[i, 3], kvurc[i, 4])
+        )
     return out
+
+
+def fetch_many(fetch: Any, src: Any, kvurc: Any) -> Any:
+    """Fetch samples at ``kvurc`` (N, 5) int64 ``(k, iv, iu, row, col)`` -> (N,) packed
+    uint32, with a packed-RGB ``fetch`` and its ``src``."""
+    return _fetch_many(tagged_src(_Packed(fetch, tuple(src))), np.ascontiguousarray(kvurc, np.int64))
+
+
+@dataclass(frozen=True)
+class _Packed:
+    """A fetch returning packed RGB with its data, in the shape ``tagged_src`` reads."""
+
+    numba_fetch: Any
+    numba_src: tuple[Any, ...]
+    numba_fetch_lanes: bool = False
 
 
 @dataclass(frozen=True)
@@ -290,9 +308,7 @@ class VQSource:
             if st.tile_samples > MAX_TILE_SAMPLES or min(st.tile) < 1:
                 raise GeometryError(f"stage {j}: tile {st.tile} must hold 1..65535 samples")
             if len(st.indices) != len(self.slabs):
-                raise GeometryError(
-                    f"stage {j}: {len(st.indices)} index arrays for {len(self.slabs)} slabs"
-                )
+                raise GeometryError(f"stage {j}: {len(st.indices)} index arrays for {len(self.slabs)} slabs")
             if st.codebook.ndim != 3 or st.codebook.shape[1:] != (st.tile_samples, 3):
                 raise GeometryError(
                     f"stage {j}: codebook shape {st.codebook.shape} does not match tile "
@@ -303,8 +319,7 @@ class VQSource:
                 want = tiled_grid_shape(slab.shape, st.tile, sr, sc)
                 if tuple(st.indices[k].shape) != want:
                     raise GeometryError(
-                        f"stage {j}, {slab.name}: index array {st.indices[k].shape}, "
-                        f"expected {want}"
+                        f"stage {j}, {slab.name}: index array {st.indices[k].shape}, expected {want}"
                     )
                 if sr.shape != (slab.shape[0],) or sc.shape != (slab.shape[1],):
                     raise GeometryError(f"stage {j}, {slab.name}: shift tables mis-sized")
@@ -369,8 +384,11 @@ class VQSource:
         idx = np.concatenate(idx_parts)
         tab = np.concatenate(tab_parts).astype(np.int64)
         cb = np.concatenate(cb_parts)
-        if self._pow2_unsheared and len(self.stages) <= 2 and all(
-                st.tile == (2, 2, 2, 2) for st in self.stages):
+        if (
+            self._pow2_unsheared
+            and len(self.stages) <= 2
+            and all(st.tile == (2, 2, 2, 2) for st in self.stages)
+        ):
             m4 = np.zeros((n_slabs, 6), dtype=np.int64)
             for k, slab in enumerate(self.slabs):
                 g = tiled_grid_shape(slab.shape, (2, 2, 2, 2), *self.shifts(0, k))
@@ -402,8 +420,7 @@ class VQSource:
             return fetch_vq2_pow2, (idx, cb.astype(np.int64), m3)
         if single:
             return fetch_vq, (idx, cb.astype(np.uint32), tab, meta)
-        return fetch_vq_multi, (idx, cb.astype(np.int64), tab, meta,
-                                np.array([n_slabs], np.int64))
+        return fetch_vq_multi, (idx, cb.astype(np.int64), tab, meta, np.array([n_slabs], np.int64))
 
     def _product_2222(self, m4: NDArray[np.int64]) -> tuple[Any, tuple[Any, ...]]:
         """Two small stages as one: every (codeword 1, codeword 2) sum, clamped and packed,
@@ -417,8 +434,7 @@ class VQSource:
         parts, m = [], m4[:, :4].copy()
         off = 0
         for k in range(len(self.slabs)):
-            comb = (s1.indices[k].astype(np.uint32) * np.uint32(K2)
-                    + s2.indices[k].astype(np.uint32))
+            comb = s1.indices[k].astype(np.uint32) * np.uint32(K2) + s2.indices[k].astype(np.uint32)
             parts.append(comb.ravel())
             m[k, 0] = off
             off += comb.size
@@ -474,7 +490,7 @@ class VQSource:
         """Slab ``k`` fully dequantised, packed RGB ``(NV, NU, NT, NS)`` uint32 (the same
         ``fetch`` code and data as the renderer reads, so both always agree)."""
         nv, nu, nt, ns = self.slabs[k].shape
-        return _decode_slab(self.packed_fetch, self.packed_src, k, nv, nu, nt, ns)
+        return _decode_slab(tagged_src(_Packed(self.packed_fetch, self.packed_src)), k, nv, nu, nt, ns)
 
     def decode_slab(self, k: int) -> NDArray[np.uint8]:
         """Slab ``k`` fully dequantised, ``(NV, NU, NT, NS, 3)`` uint8 RGB."""
@@ -491,5 +507,4 @@ class VQSource:
 
     def fetch_many(self, kvurc: NDArray[np.int64]) -> NDArray[np.uint32]:
         """Random access: packed RGB of samples ``kvurc`` (N, 5) ``(k, iv, iu, row, col)``."""
-        return fetch_many(self.packed_fetch, self.packed_src,
-                          np.ascontiguousarray(kvurc, np.int64))
+        return fetch_many(self.packed_fetch, self.packed_src, kvurc)
