@@ -114,6 +114,16 @@ def _axis_table(n: int, size: int, stride_tiles: int, stride_off: int) -> NDArra
 
 
 @nb.njit(inline="always", cache=True)
+def _unbias_pack(acc: np.int64, n_stages: int) -> np.uint32:
+    """Summed biased 16-bit lanes of ``n_stages`` stages -> clamped packed RGB."""
+    bias = n_stages * LANE_BIAS
+    r = min(max((acc & 0xFFFF) - bias, 0), 255)
+    g = min(max(((acc >> 16) & 0xFFFF) - bias, 0), 255)
+    b = min(max(((acc >> 32) & 0xFFFF) - bias, 0), 255)
+    return np.uint32(r | (g << 8) | (b << 16))
+
+
+@nb.njit(inline="always", cache=True)
 def fetch_vq_pow2(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
     """One-stage VQ, unsheared power-of-two tiles: shifts and masks, then two loads.
 
@@ -156,13 +166,7 @@ def fetch_vq2_2222(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col
         cb[(np.int64(idx[meta[k, 0] + t]) << 4) | off]
         + cb[meta[k, 5] + ((np.int64(idx[meta[k, 4] + t]) << 4) | off)]
     )
-    r = (acc & 0xFFFF) - 2 * 1024
-    g = ((acc >> 16) & 0xFFFF) - 2 * 1024
-    b = ((acc >> 32) & 0xFFFF) - 2 * 1024
-    r = min(max(r, 0), 255)
-    g = min(max(g, 0), 255)
-    b = min(max(b, 0), 255)
-    return np.uint32(r | (g << 8) | (b << 16))
+    return _unbias_pack(acc, 2)
 
 
 @nb.njit(inline="always", cache=True)
@@ -190,13 +194,7 @@ def fetch_vq2_pow2(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col
     acc = _lanes_pow2(idx, cb, meta, k, iv, iu, row, col) + _lanes_pow2(
         idx, cb, meta, n + k, iv, iu, row, col
     )
-    r = (acc & 0xFFFF) - 2 * 1024
-    g = ((acc >> 16) & 0xFFFF) - 2 * 1024
-    b = ((acc >> 32) & 0xFFFF) - 2 * 1024
-    r = min(max(r, 0), 255)
-    g = min(max(g, 0), 255)
-    b = min(max(b, 0), 255)
-    return np.uint32(r | (g << 8) | (b << 16))
+    return _unbias_pack(acc, 2)
 
 
 @nb.njit(inline="always", cache=True)
@@ -228,15 +226,7 @@ def fetch_vq_multi(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col
         )
         code = np.int64(idx[meta[r, 0] + (a >> 16)])
         acc += cb[meta[r, 7] + code * meta[r, 8] + (a & 0xFFFF)]
-    n = meta.shape[0] // n_slabs[0]
-    bias = n * 1024
-    r = (acc & 0xFFFF) - bias
-    g = ((acc >> 16) & 0xFFFF) - bias
-    b = ((acc >> 32) & 0xFFFF) - bias
-    r = min(max(r, 0), 255)
-    g = min(max(g, 0), 255)
-    b = min(max(b, 0), 255)
-    return np.uint32(r | (g << 8) | (b << 16))
+    return _unbias_pack(acc, meta.shape[0] // n_slabs[0])
 
 
 @nb.njit(inline="always", cache=True)
