@@ -93,6 +93,7 @@ def run_mode(lf: LightField, s: CompressionSettings, path: Path, dataset: str) -
         "settings": s.to_dict(), "bytes": res.file_bytes, "ratio": res.ratio,
         "bpp": 24.0 / res.ratio, "psnr_db": psnr_from_mse(m), "mse": m,
         "train_s": res.times_s["train"], "encode_s": res.times_s["encode"],
+        "predict_s": res.times_s.get("predict", 0.0),
         "load_s": load_s, "n_train": res.n_train,
     }
 
@@ -100,6 +101,12 @@ def run_mode(lf: LightField, s: CompressionSettings, path: Path, dataset: str) -
 def label(s: CompressionSettings) -> str:
     V, U, T, S = s.tile
     k = f"k={s.codebook}" + (f"+{s.codebook2}" if s.mode == "residual" else "")
+    if s.mode == "predictive":
+        k += f" R{s.ref_spacing} q{s.ref_quality} b{s.pred_block}"
+    if s.rd_lambda:
+        k += f" rd{s.rd_lambda:g}"
+    if s.entropy != "zstd":
+        k += f" {s.entropy}"
     return f"{s.mode} {U}x{V}x{T}x{S} {k}"
 
 
@@ -297,6 +304,19 @@ def peer_at_ratio(peers: list[dict[str, Any]], name: str, ratio: float) -> float
 
 
 # -- main ------------------------------------------------------------------------------------
+def predictive_modes(quick: bool) -> list[CompressionSettings]:
+    """Sparse references (every 8th view, big residual tiles) for high ratios; dense ones
+    (every 4th view, the paper's tiles) for high quality."""
+    p = CompressionSettings(mode="predictive", pred_block=4, pred_block_uv=4, entropy="ppmd")
+    out = [p.with_(tile=(4, 4, 2, 2), codebook=256, ref_spacing=8, ref_quality=95),
+           p.with_(tile=(2, 2, 2, 2), codebook=256, ref_spacing=4, ref_quality=90)]
+    if not quick:
+        out.insert(1, p.with_(tile=(4, 4, 2, 2), codebook=1024, ref_spacing=8, ref_quality=95))
+        out.append(p.with_(tile=(2, 2, 2, 2), codebook=1024, ref_spacing=4, ref_quality=90,
+                           rd_lambda=200.0))
+    return out
+
+
 def mode_list(name: str, quick: bool, full: bool) -> list[CompressionSettings]:
     base = CompressionSettings()
     if name == "lego":
@@ -311,9 +331,12 @@ def mode_list(name: str, quick: bool, full: bool) -> list[CompressionSettings]:
                      base.with_(mode="ordered", codebook=4096, tile=(4, 4, 2, 2)),
                      base.with_(mode="residual", codebook=4096, codebook2=256),
                      base.with_(mode="ordered", codebook=1024, shear="auto")]
+        ours.append(base.with_(mode="ordered", codebook=1024, entropy="ppmd"))
+        ours += predictive_modes(quick)
     else:
         paper = [256, 1024]
         ours = [base.with_(mode="ordered", codebook=1024)]
+        ours += predictive_modes(True)
         ours += [base.with_(mode="ordered", codebook=k, tile=(1, 1, 2, 2))  # 12-d, 2D tiles
                  for k in ((1024,) if quick else (1024, 4096))]
         if not quick:
@@ -324,6 +347,8 @@ def mode_list(name: str, quick: bool, full: bool) -> list[CompressionSettings]:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--plot", type=Path, default=REPO / "out" / "bench" / "compression_rd.png",
+                    help="rate-distortion plot (PNG)")
     ap.add_argument("--quick", action="store_true", help="fewer modes and qualities")
     ap.add_argument("--full", action="store_true", help="more modes (slow)")
     ap.add_argument("--datasets", default="lego,dragon,box",
@@ -362,6 +387,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             best = max(ours, key=lambda rp: rp[0]["psnr_db"] if rp[0]["mode"] != "paper"
                        else -1)
             picks[f"best: {best[0]['codec']}"] = best[1]
+            pred = [rp for rp in ours if rp[0]["mode"] == "predictive"]
+            if pred:  # the smallest predictive file: the high-ratio case
+                small = max(pred, key=lambda rp: rp[0]["ratio"])
+                picks.setdefault(f"ratio: {small[0]['codec']}", small[1])
             for what, path in picks.items():
                 src = load_lfz(path)
                 msps = random_access_msps(src, n_q)
@@ -381,8 +410,48 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
               "machine": {"cpus": os.cpu_count()}}
     if args.json:
         args.json.write_text(json.dumps(result, indent=1, default=float))
+    if args.plot:
+        plot_rd(result, args.plot)
+        print(f"rate-distortion plot: {args.plot}", file=sys.stderr)
     print_tables(result)
     return result
+
+
+def plot_rd(result: dict[str, Any], path: Path) -> None:
+    """PSNR against compression ratio per dataset: our modes (random access) as markers,
+    peers as curves, the two targets as stars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted({r["dataset"] for r in result["rows"]})
+    fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 4.5), squeeze=False)
+    for ax, ds in zip(axes[0], names, strict=True):
+        rows = [r for r in result["rows"] if r["dataset"] == ds]
+        for peer in ("JPEG", "WebP", "JPEG2000", "x265"):
+            pts = sorted((r["ratio"], r["psnr_db"]) for r in rows
+                         if r["codec"].startswith(peer + " "))
+            if pts:
+                ax.plot(*zip(*pts, strict=True), "-", alpha=0.6,
+                        label=peer + (" (no random access)" if peer == "x265" else ""))
+        for mode, marker in (("paper", "o"), ("ordered", "s"), ("ycc", "v"), ("residual", "^"),
+                             ("predictive", "D")):
+            pts = [(r["ratio"], r["psnr_db"]) for r in rows if r.get("mode") == mode]
+            if pts:
+                ax.plot(*zip(*pts, strict=True), marker, ms=7, label=f"lightslab {mode}")
+        if ds == "lego":  # the issue states its targets on Lego Knights
+            ax.plot([100, 40], [31, 35], "k*", ms=12, label="targets (>= ratio, >= dB)")
+        ax.set_xscale("log")
+        ax.set_xlabel("compression ratio (raw RGB bytes / file bytes)")
+        ax.set_ylabel("PSNR (dB)")
+        ax.set_title(ds)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def print_tables(result: dict[str, Any]) -> None:
@@ -399,14 +468,26 @@ def print_tables(result: dict[str, Any]) -> None:
               f"{s['random_access_msps_mt']:10.0f} {s['raw_random_access_msps_mt']:7.0f} "
               f"{f(s['render_ms'], '10.1f')} {f(s['raw_render_ms'], '8.1f')} "
               f"{f(s['render_vs_raw'], '7.2f')}")
+    print("\nTargets (stated on Lego; other sets for reference): best PSNR of our "
+          "random-access modes at or above each ratio")
+    for ds in sorted({r["dataset"] for r in result["rows"]}):
+        ours = [r for r in result["rows"] if r["dataset"] == ds and "mode" in r]
+        for ratio, want in ((100.0, 31.0), (40.0, 35.0)):
+            ok = [r for r in ours if r["ratio"] >= ratio]
+            b = max(ok, key=lambda r: r["psnr_db"]) if ok else None
+            got = f"{b['psnr_db']:.2f} dB ({b['codec']}, {b['ratio']:.1f}:1)" if b else "none"
+            print(f"{ds:7} >= {ratio:5.0f}:1 want {want:.0f} dB: {got}"
+                  f"{'  MET' if b and b['psnr_db'] >= want else '  not met'}")
     print("\nRate-distortion (PSNR over all RGB samples; peers interpolated at the same ratio)")
-    print(f"{'data':7} {'codec':30} {'ratio':>7} {'bpp':>6} {'PSNR':>6} {'JPEG':>6} "
-          f"{'WebP':>6} {'J2K':>6} {'x265':>6} {'train s':>8} {'enc s':>6} {'load s':>6}")
+    print(f"{'data':7} {'codec':40} {'ratio':>7} {'bpp':>6} {'PSNR':>6} {'JPEG':>6} "
+          f"{'WebP':>6} {'J2K':>6} {'x265':>6} {'pred s':>6} {'train s':>8} {'enc s':>6} "
+          f"{'load s':>6}")
     for r in result["rows"]:
-        print(f"{r['dataset']:7} {r['codec'][:30]:30} {r['ratio']:7.1f} {r['bpp']:6.3f} "
+        print(f"{r['dataset']:7} {r['codec'][:40]:40} {r['ratio']:7.1f} {r['bpp']:6.3f} "
               f"{r['psnr_db']:6.2f} {f(r.get('JPEG_db_at_ratio'), '6.2f')} "
               f"{f(r.get('WebP_db_at_ratio'), '6.2f')} {f(r.get('JPEG2000_db_at_ratio'), '6.2f')} "
-              f"{f(r.get('x265_db_at_ratio'), '6.2f')} {f(r.get('train_s'), '8.1f')} "
+              f"{f(r.get('x265_db_at_ratio'), '6.2f')} {f(r.get('predict_s'), '6.1f')} "
+              f"{f(r.get('train_s'), '8.1f')} "
               f"{f(r.get('encode_s'), '6.1f')} {f(r.get('load_s'), '6.2f')}")
 
 

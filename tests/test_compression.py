@@ -27,6 +27,7 @@ from lightslab.compression import (
     parse_header,
     parse_tile,
     psnr,
+    read_lfz,
 )
 from lightslab.lightfield import LightField, LightSlab, Quad, VQSource, unpack_rgb
 
@@ -92,7 +93,7 @@ def _fetch_loop64(fetch: Any, src: Any, q: Any) -> Any:
 
 
 # -- round trip and random access -------------------------------------------------------------
-@pytest.mark.parametrize("mode", ["paper", "ordered", "ycc", "residual"])
+@pytest.mark.parametrize("mode", ["paper", "ordered", "ycc", "residual", "predictive"])
 def test_round_trip_and_random_access(tmp_path: Path, mode: str) -> None:
     lf = synthetic_lf(nv=3, nu=5, nt=13, ns=11, n_slabs=2)  # odd sizes: padded tiles
     s = FAST.with_(mode=mode)
@@ -283,6 +284,22 @@ def test_bad_settings() -> None:
 
 
 # -- target ratio ----------------------------------------------------------------------------
+@pytest.mark.parametrize("entropy", ["gzip", "xz", "ppmd"])
+def test_entropy_coders_decode_identically(tmp_path: Path, entropy: str) -> None:
+    lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32)
+    ref = compress_lightfield(lf, tmp_path / "z.lfz", FAST.with_(mode="ordered"))
+    res = compress_lightfield(lf, tmp_path / "e.lfz", FAST.with_(mode="ordered", entropy=entropy))
+    assert read_lfz(res.path)[1].entropy == entropy
+    assert np.array_equal(decompress(res.path).samples[0], decompress(ref.path).samples[0])
+    data = res.path.read_bytes()
+    for pos in (len(data) // 2, len(data) - 20):  # inside the index sections
+        bad = bytearray(data)
+        bad[pos] ^= 0x01
+        (tmp_path / "bad.lfz").write_bytes(bytes(bad))
+        with pytest.raises(LfzError):
+            load_lfz(tmp_path / "bad.lfz")
+
+
 def test_target_ratio_picks_best_reaching(tmp_path: Path) -> None:
     lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32)
     cands = [FAST.with_(mode="ordered", codebook=k) for k in (8, 64)]
@@ -291,8 +308,15 @@ def test_target_ratio_picks_best_reaching(tmp_path: Path) -> None:
     assert res.ratio >= 3.0
     ok = [t for t in tried if t["ratio"] >= 3.0]
     assert psnr(lf, res.source) == pytest.approx(max(t["psnr_db"] for t in ok), abs=1e-9)
+    assert (tmp_path / "r.lfz").stat().st_size == res.file_bytes
+    assert load_lfz(tmp_path / "r.lfz").stages[0].n_codewords == res.settings.codebook
     with pytest.raises(ValueError, match="no mode reaches"):
         compress_to_ratio(lf, tmp_path / "x.lfz", 1e6, FAST, candidates=cands[:1])
+    # a family member that misses the ratio rules out its bigger codebooks
+    small = compress_lightfield(lf, tmp_path / "s.lfz", cands[0])
+    _, tried = compress_to_ratio(lf, tmp_path / "y.lfz", small.ratio * 1.01, FAST,
+                                 candidates=[*cands[:2], FAST.with_(mode="paper", codebook=1)])
+    assert [t["settings"]["codebook"] for t in tried] == [8, 1]  # ordered k=64 skipped
 
 
 # -- corrupted files ---------------------------------------------------------------------------

@@ -32,6 +32,26 @@ def test_cli_round_trip(tmp_path: Path) -> None:
     assert f"{psnr(lf, back):.2f} dB" in r.output
 
 
+def test_cli_predictive_ppmd(tmp_path: Path) -> None:
+    lf = synthetic_lf(nv=4, nu=4, nt=16, ns=16)
+    save_lightfield(lf, tmp_path / "lf", progress=False)
+    r = CliRunner().invoke(app, [
+        "compress", str(tmp_path / "lf"), "--out", str(tmp_path / "p.lfz"), "--mode",
+        "predictive", "--codebook", "16", "--ref-spacing", "2", "--ref-quality", "101",
+        "--pred-block", "8", "--entropy", "ppmd", "--rd-lambda", "100", "--niter", "3"])
+    assert r.exit_code == 0, r.output
+    assert "predict" in r.output and "mode predictive" in r.output
+    src = load_lfz(tmp_path / "p.lfz")
+    assert src.prediction is not None and src.prediction.block_st == 8
+    assert len(src.prediction.refs[0]) == 5  # one per 2 x 2 views, plus the flat one
+    assert psnr(lf, src) > 25.0
+    r = CliRunner().invoke(app, ["compress", str(tmp_path / "lf"), "--out",
+                                 str(tmp_path / "q.lfz"), "--mode", "predictive",
+                                 "--pred-block", "3"])
+    assert r.exit_code == 2 and "power of two" in r.output
+    assert not (tmp_path / "q.lfz").exists()
+
+
 def test_cli_errors_are_one_line(tmp_path: Path) -> None:
     runner = CliRunner()
     (tmp_path / "bad.lfz").write_bytes(b"LFZ\x1a garbage")

@@ -1,7 +1,7 @@
 """Rendering straight from a .lfz (stage-2 dequantisation inside the renderer).
 
 The viewer's kernels compile once per sample-source kind (tens of seconds), so this file
-renders one VQ kind per test: single-stage (``fetch_vq``) and residual (``fetch_vq_multi``).
+renders one VQ kind per test: single-stage, residual and predictive.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from lightslab.compression import compress_lightfield, load_lfz
 from lightslab.lightfield import RawSource
 
 
-@pytest.mark.parametrize("mode", ["ordered", "residual"])
+@pytest.mark.parametrize("mode", ["ordered", "residual", "predictive"])
 def test_render_from_lfz_equals_render_from_decompressed(tmp_path: Path, mode: str) -> None:
     from lightslab.viewer import render_camera
 

@@ -21,11 +21,14 @@ class ModeName(StrEnum):
     ordered = "ordered"
     ycc = "ycc"
     residual = "residual"
+    predictive = "predictive"
 
 
 class EntropyName(StrEnum):
     zstd = "zstd"
     gzip = "gzip"
+    xz = "xz"
+    ppmd = "ppmd"
 
 
 def _progress() -> tuple[Progress, Any]:
@@ -54,8 +57,19 @@ def register(app: typer.Typer) -> None:
         train_fraction: Annotated[float, typer.Option(help="fraction of tiles to train on")]
         = 0.05,
         entropy: Annotated[EntropyName, typer.Option(help="entropy coder")] = EntropyName.zstd,
-        mode: Annotated[ModeName, typer.Option(help="paper (exact), ordered, ycc, residual")]
-        = ModeName.ordered,
+        mode: Annotated[ModeName, typer.Option(
+            help="paper (exact), ordered, ycc, residual, predictive")] = ModeName.ordered,
+        ref_spacing: Annotated[int, typer.Option(
+            help="predictive: one reference view per N x N views")] = 8,
+        ref_quality: Annotated[int, typer.Option(
+            help="predictive: WebP quality of the references (101: lossless)")] = 90,
+        pred_block: Annotated[int, typer.Option(
+            help="predictive: st block edge (px, power of two) sharing one disparity")] = 4,
+        max_disparity: Annotated[float, typer.Option(
+            help="predictive: disparity search range, st px per uv step")] = 8.0,
+        rd_lambda: Annotated[float, typer.Option(
+            help="entropy-constrained encoding: squared error traded per bit (0: off)")]
+        = 0.0,
         target_ratio: Annotated[float | None, typer.Option(
             help="pick the best-PSNR mode whose file reaches R:1 (overrides mode/codebook)")]
         = None,
@@ -86,7 +100,9 @@ def register(app: typer.Typer) -> None:
                 mode=mode.value,  # type: ignore[arg-type]
                 tile=parse_tile(tile), codebook=codebook, codebook2=codebook2,
                 train_fraction=train_fraction, entropy=entropy.value,  # type: ignore[arg-type]
-                niter=niter, seed=seed, shear=shear_v,
+                niter=niter, seed=seed, shear=shear_v, ref_spacing=ref_spacing,
+                ref_quality=ref_quality, pred_block=pred_block, max_disparity=max_disparity,
+                rd_lambda=rd_lambda,
             )
             t0 = time.perf_counter()
             lf = load_lightfield(lf_path, progress=True)
@@ -105,7 +121,8 @@ def register(app: typer.Typer) -> None:
             print(f"{out}: {res.file_bytes / 1e6:.3f} MB, ratio {res.ratio:.1f}:1 "
                   f"({res.bits_per_sample:.3f} bits/sample), PSNR {res.psnr_db:.2f} dB, "
                   f"mode {res.settings.mode} k={res.settings.codebook}")
-            print(f"times: load {load_s:.1f} s, train {t['train']:.1f} s, encode "
+            pred_s = f", predict {t['predict']:.1f} s" if t.get("predict") else ""
+            print(f"times: load {load_s:.1f} s{pred_s}, train {t['train']:.1f} s, encode "
                   f"{t['encode']:.1f} s, write {t['write']:.1f} s")
 
     @app.command()

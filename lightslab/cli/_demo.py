@@ -51,6 +51,12 @@ def _simulated_scan(out: Path, frames: int, written: list[Path]) -> None:
     res = compress_lightfield(lf, lfz, CompressionSettings(codebook=1024))
     console.print(f"compressed -> {lfz}: {res.ratio:.0f}:1, {res.psnr_db:.1f} dB, "
                   f"{time.perf_counter() - t0:.1f} s")
+    t0 = time.perf_counter()
+    lfz_p = out / "sim_scan_predictive.lfz"
+    res_p = compress_lightfield(lf, lfz_p, CompressionSettings(
+        mode="predictive", codebook=256, ref_spacing=4, entropy="ppmd"))
+    console.print(f"compressed (predictive) -> {lfz_p}: {res_p.ratio:.0f}:1, "
+                  f"{res_p.psnr_db:.1f} dB, {time.perf_counter() - t0:.1f} s")
     source = load_lfz(lfz)
     cams = orbit_cameras(lf, frames, 256)
     imgs = [render_camera(source, cam, "uvst") for cam in cams]
@@ -58,7 +64,9 @@ def _simulated_scan(out: Path, frames: int, written: list[Path]) -> None:
     write_video(gif, np.stack(imgs), 12.0)
     p = out / "sim_view_from_lfz.png"
     write_image(p, imgs[0])
-    written += [store, lfz, p, gif]
+    p_pred = out / "sim_view_from_predictive_lfz.png"
+    write_image(p_pred, render_camera(load_lfz(lfz_p), cams[0], "uvst"))
+    written += [store, lfz, lfz_p, p, p_pred, gif]
 
 
 def demo_cmd(

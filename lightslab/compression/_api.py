@@ -8,6 +8,7 @@ every RGB sample value of every slab (Table III), against the samples that were 
 from __future__ import annotations
 
 import math
+import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ from lightslab.lightfield._source import unpack_rgb
 from lightslab.lightfield._vq import VQSource
 
 from ._container import read_lfz, save_lfz
+from ._predict import build_prediction, prediction_stats, residual_field
 from ._settings import CompressionSettings
 from ._vqcodec import (
     Progress,
@@ -97,21 +99,36 @@ def compress_lightfield(
     """
     s = settings or CompressionSettings()
     t0 = time.perf_counter()
-    shift_row, shift_col = _shifts(lf, s)
-    tf = TiledField(lf, s.tile, shift_row, shift_col)
+    pred = None
+    coded = lf
+    if s.mode == "predictive":
+        if progress:
+            progress("predict", 0, 1)
+        pred = build_prediction(lf, s)
+        coded = residual_field(lf, pred)
+        if progress:
+            progress("predict", 1, 1)
+    t_pred = time.perf_counter() - t0
+    shift_row, shift_col = _shifts(coded, s)
+    tf = TiledField(coded, s.tile, shift_row, shift_col)
     tr = train_codebooks(tf, s, progress)
     t1 = time.perf_counter()
-    indices = encode_all(tf, tr.codebooks, s, scheduler, progress)
+    indices = encode_all(tf, tr.codebooks, s, scheduler, progress, tr.code_bits)
     t2 = time.perf_counter()
     meta = dict(lf.metadata)
-    source = build_source(tf, tr.codebooks, indices, meta)
+    source = build_source(tf, tr.codebooks, indices, meta,
+                          prediction=pred.view if pred is not None else None)
     m = mse(lf, source) if measure else math.nan
-    times = {"train": tr.train_s, "shear": t1 - t0 - tr.train_s, "encode": t2 - t1}
+    times = {"train": tr.train_s, "predict": t_pred, "shear": t1 - t0 - tr.train_s - t_pred,
+             "encode": t2 - t1}
     # only deterministic figures go into the file (same settings + data -> same bytes)
-    stats = {"psnr_db": psnr_from_mse(m) if measure else None, "mse": m if measure else None,
-             "n_train": tr.n_train}
+    stats: dict[str, Any] = {"psnr_db": psnr_from_mse(m) if measure else None,
+                             "mse": m if measure else None, "n_train": tr.n_train}
+    if pred is not None:
+        stats.update(prediction_stats(pred))
     size = save_lfz(source, out, s.to_dict(), s.entropy, s.level, byte_planes=False,
-                    index_order=(2, 0, 3, 1) if s.ordered else (0, 1, 2, 3), stats=stats)
+                    index_order=(2, 0, 3, 1) if s.ordered else (0, 1, 2, 3), stats=stats,
+                    ref_blobs=pred.blobs if pred is not None else None)
     t3 = time.perf_counter()
     return CompressResult(
         source, Path(out), size, raw_bytes(lf), s,
@@ -163,14 +180,34 @@ def decompress(path: str | Path) -> LightField:
 # -- --target-ratio -----------------------------------------------------------------------------
 def candidate_settings(base: CompressionSettings) -> list[CompressionSettings]:
     """The ladder ``--target-ratio`` searches: ordered single-stage VQ on 4D (2x2x2x2) and
-    2D (1x1x2x2) tiles over codebook sizes, and two-stage residual VQ (the best measured
+    2D (1x1x2x2) tiles over codebook sizes, two-stage residual VQ, and predictive VQ with
+    sparse (every 8th view) and dense (every 4th) references (the best measured
     rate-distortion; see benchmarks/compression.py)."""
     out = [base.with_(mode="ordered", tile=(2, 2, 2, 2), codebook=k)
            for k in (256, 1024, 4096, 16384)]
     out += [base.with_(mode="ordered", tile=(1, 1, 2, 2), codebook=k) for k in (1024, 4096)]
     out += [base.with_(mode="residual", tile=(2, 2, 2, 2), codebook=k1, codebook2=k2)
             for k1, k2 in ((256, 16), (1024, 64), (4096, 256))]
+    # predictive candidates always use PPMd: context modelling shrinks their index arrays
+    # by ~15 % against zstd at the same PSNR (benchmarks/compression.py)
+    pred = base.with_(mode="predictive", shear=None, pred_block=4, pred_block_uv=4,
+                      entropy="ppmd")
+    out += [pred.with_(tile=(4, 4, 2, 2), codebook=k, ref_spacing=8, ref_quality=95)
+            for k in (256, 1024)]
+    out += [pred.with_(tile=(2, 2, 2, 2), codebook=k, ref_spacing=4, ref_quality=90)
+            for k in (256, 1024)]
     return out
+
+
+def _sizes(s: CompressionSettings) -> tuple[int, ...]:
+    return s.stage_codebooks
+
+
+def _family(s: CompressionSettings) -> tuple[Any, ...]:
+    d = s.to_dict()
+    d.pop("codebook")
+    d.pop("codebook2")
+    return tuple(sorted((k, str(v)) for k, v in d.items()))
 
 
 def compress_to_ratio(
@@ -184,20 +221,32 @@ def compress_to_ratio(
 ) -> tuple[CompressResult, list[dict[str, Any]]]:
     """Best PSNR among :func:`candidate_settings` whose file reaches ``target_ratio``:1.
 
-    Tries candidates from the smallest; raises ValueError when none reaches the ratio.
-    Returns the chosen result (written to ``out``) and every candidate's figures.
+    Candidates that differ only in codebook sizes form a family, tried from the smallest
+    codebook up; once one misses the ratio its bigger siblings are skipped (a bigger
+    codebook does not make a smaller file). Raises ValueError when none reaches the ratio.
+    Returns the chosen result (written to ``out``) and every tried candidate's figures.
     """
     cands = candidates or candidate_settings(base or CompressionSettings())
     tried: list[dict[str, Any]] = []
-    best: tuple[float, CompressionSettings] | None = None
+    best: tuple[float, CompressResult] | None = None
+    missed: dict[tuple[Any, ...], tuple[int, ...]] = {}  # family -> smallest sizes that missed
     with tempfile.TemporaryDirectory() as tmp:
         for i, s in enumerate(cands):
+            family = _family(s)
+            if family in missed and _sizes(s) > missed[family]:
+                continue
             r = compress_lightfield(lf, Path(tmp) / f"c{i}.lfz", s, scheduler, progress)
+            if r.ratio < target_ratio:
+                missed[family] = min(missed.get(family, _sizes(s)), _sizes(s))
             p = r.psnr_db
             tried.append({"settings": s.to_dict(), "ratio": r.ratio, "psnr_db": p})
             if r.ratio >= target_ratio and (best is None or p > best[0]):
-                best = (p, s)
-    if best is None:
-        top = max(t["ratio"] for t in tried)
-        raise ValueError(f"no mode reaches {target_ratio}:1 (the smallest file gave {top:.1f}:1)")
-    return compress_lightfield(lf, out, best[1], scheduler, progress), tried
+                best = (p, r)
+        if best is None:
+            top = max(t["ratio"] for t in tried) if tried else 0.0
+            raise ValueError(
+                f"no mode reaches {target_ratio}:1 (the smallest file gave {top:.1f}:1)")
+        chosen = best[1]
+        shutil.copyfile(chosen.path, out)  # the same bytes: compression is deterministic
+    chosen.path = Path(out)
+    return chosen, tried

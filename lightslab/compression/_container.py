@@ -18,7 +18,11 @@ Sections: per stage its codebook (``(K, n, 3)`` decoded sample values: uint8 whe
 lie in 0..255, as the paper's 8-bit elements, else int16 as two byte planes, high bytes
 first), then per stage and slab the index array (uint8 when K <= 256, else uint16
 little-endian: the paper's padding of log2 K bits to whole bytes), its axes stored in the
-header's ``index_order`` (optionally as byte planes). Every section is entropy-coded alone.
+header's ``index_order`` (optionally as byte planes). Predictive files (``header.prediction``)
+then hold, per slab, each reference view's WebP bytes and the slab's prediction entries
+(uint16 as two byte planes); every decoded reference must match the crc32 the encoder
+recorded, so a decoder that would predict differently is refused. Every section is
+entropy-coded alone.
 Loading is the paper's stage 1 (entropy decoding); anything truncated, bit-flipped or
 inconsistent raises :class:`LfzError` naming the file and section.
 """
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import lzma
 import struct
 import zlib
 from pathlib import Path
@@ -37,12 +42,16 @@ import zstandard
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from lightslab.lightfield import LightSlab
+from lightslab.lightfield import GeometryError, LightSlab
 from lightslab.lightfield._vq import VQSource, VQStage, tiled_grid_shape
+from lightslab.lightfield._vqpred import ViewPrediction, block_grid_shape
+
+from ._predict import RefCodecError, decode_ref, ref_crc
 
 MAGIC = b"LFZ\x1a"
 TRAILER = b"LFZE"
-CONTAINER_VERSION = 1
+CONTAINER_VERSION = 2
+READ_VERSIONS = (1, 2)  # version 2 added the optional prediction sections
 _PRE = struct.Struct("<4sHHII")
 _SEC = struct.Struct("<QQII")
 _END = struct.Struct("<4sQ")
@@ -65,17 +74,29 @@ class StageHeader(BaseModel):
     shift_col: list[list[int]]
 
 
+class PredictionHeader(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    block_uv: int = Field(ge=1, le=1 << 15)
+    block_st: int = Field(ge=1, le=1 << 15)
+    n_disp: int = Field(ge=1, le=256)
+    ref_codec: Literal["webp"]
+    ref_uv: list[list[list[int]]]  # per slab, per reference: (iv, iu)
+    ref_bytes: list[list[int]]  # per slab, per reference: WebP length
+    ref_crc: list[list[int]]  # per slab, per reference: crc32 of the decoded RGB bytes
+
+
 class Header(BaseModel):
     model_config = ConfigDict(extra="forbid")
     format: Literal["lightslab-lfz"]
     version: int
-    entropy: Literal["zstd", "gzip"]
+    entropy: Literal["zstd", "gzip", "xz", "ppmd"]
     slabs: list[dict[str, Any]] = Field(min_length=1)
     background_rgb: list[int] = Field(min_length=3, max_length=3)
     stages: list[StageHeader] = Field(min_length=1, max_length=8)
     settings: dict[str, Any]
     metadata: dict[str, Any]
     stats: dict[str, Any] = Field(default_factory=dict)
+    prediction: PredictionHeader | None = None
 
 
 def index_bytes(n_codewords: int) -> int:
@@ -84,15 +105,40 @@ def index_bytes(n_codewords: int) -> int:
     return (bits + 7) // 8
 
 
+# PPMd (context modelling, symmetric): each section tries these model orders and keeps the
+# smallest, recorded in the payload's first byte; the model memory is fixed.
+PPMD_ORDERS = (2, 3, 4)
+PPMD_MEM = 16 << 20
+
+
 def _compress(raw: bytes, entropy: str, level: int) -> bytes:
     if entropy == "zstd":
         return zstandard.ZstdCompressor(level=level).compress(raw)
+    if entropy == "xz":
+        return lzma.compress(raw, format=lzma.FORMAT_XZ, preset=9 | lzma.PRESET_EXTREME)
+    if entropy == "ppmd":
+        import pyppmd
+
+        best = min((pyppmd.compress(raw, max_order=o, mem_size=PPMD_MEM), o) for o in PPMD_ORDERS)
+        return bytes([best[1]]) + best[0]
     return gzip.compress(raw, compresslevel=min(9, max(1, level)), mtime=0)
 
 
 def _decompress(data: bytes, entropy: str, rlen: int) -> bytes:
     if entropy == "zstd":
         return zstandard.ZstdDecompressor().decompress(data, max_output_size=rlen)
+    if entropy == "xz":
+        return lzma.LZMADecompressor(format=lzma.FORMAT_XZ).decompress(data, max_length=rlen)
+    if entropy == "ppmd":
+        import pyppmd
+
+        if not data or data[0] not in PPMD_ORDERS:
+            raise ValueError("unknown PPMd model order")
+        # stored bytes are crc-checked before this, so the end mark is the encoder's
+        out = pyppmd.decompress(data[1:], max_order=data[0], mem_size=PPMD_MEM)
+        if not isinstance(out, bytes):
+            raise ValueError("PPMd returned text")
+        return out
     return gzip.decompress(data)
 
 
@@ -134,13 +180,17 @@ def _codebook_from_raw(raw: bytes, dtype: str, n: int) -> NDArray[np.int16]:
 def save_lfz(source: VQSource, path: str | Path, settings: dict[str, Any],
              entropy: str = "zstd", level: int = 19, byte_planes: bool = False,
              index_order: tuple[int, int, int, int] = (0, 1, 2, 3),
-             stats: dict[str, Any] | None = None) -> int:
+             stats: dict[str, Any] | None = None,
+             ref_blobs: list[list[bytes]] | None = None) -> int:
     """Write ``source`` as one ``.lfz`` file; returns its size in bytes.
 
     ``index_order``: the order in which the index grid's axes ``(v, u, t, s)`` are stored
     (outermost first); ``(2, 0, 3, 1)`` (tile row, v, tile column, u) puts the tiles that
     see the same scene point from neighbouring views next to each other, which the entropy
     coder exploits. The loaded arrays are the same whatever the order.
+
+    A predictive ``source`` needs ``ref_blobs``: per slab, the WebP bytes its reference
+    images were decoded from.
     """
     if sorted(index_order) != [0, 1, 2, 3]:
         raise ValueError(f"index_order {index_order} is not a permutation of (0, 1, 2, 3)")
@@ -161,12 +211,30 @@ def save_lfz(source: VQSource, path: str | Path, settings: dict[str, Any],
         for k in range(len(source.slabs)):
             sections.append(_index_raw(np.transpose(st.indices[k], index_order),
                                        stages[j].index_bytes, stages[j].byte_planes))
+    pred_header = None
+    pv = source.prediction
+    if pv is not None:
+        if ref_blobs is None or [len(b) for b in ref_blobs] != [len(r) for r in pv.refs]:
+            raise ValueError("a predictive source needs the WebP bytes of every reference")
+        for k in range(len(source.slabs)):
+            for i, blob in enumerate(ref_blobs[k]):
+                if decode_ref(blob, pv.refs[k].shape[1:3]).tobytes() != pv.refs[k][i].tobytes():
+                    raise ValueError(f"slab {k} reference {i}: WebP bytes do not decode to it")
+                sections.append(blob)
+            e = np.ascontiguousarray(pv.entries[k], dtype="<u2").ravel().view(np.uint8)
+            sections.append(e[1::2].tobytes() + e[0::2].tobytes())
+        pred_header = PredictionHeader(
+            block_uv=pv.block_uv, block_st=pv.block_st, n_disp=pv.n_disp, ref_codec="webp",
+            ref_uv=[u.tolist() for u in pv.ref_uv],
+            ref_bytes=[[len(b) for b in bl] for bl in ref_blobs],
+            ref_crc=[[ref_crc(r) for r in refs] for refs in pv.refs],
+        )
     header = Header(
         format="lightslab-lfz", version=CONTAINER_VERSION, entropy=entropy,  # type: ignore[arg-type]
         slabs=[s.to_dict() for s in source.slabs],
         background_rgb=[int(c) for c in source.background_rgb],
         stages=stages, settings=settings, metadata=dict(source.metadata),
-        stats=dict(stats or {}),
+        stats=dict(stats or {}), prediction=pred_header,
     )
     hbytes = header.model_dump_json().encode()
     out = bytearray(_PRE.pack(MAGIC, CONTAINER_VERSION, 0, len(hbytes), zlib.crc32(hbytes)))
@@ -189,9 +257,9 @@ def parse_header(data: bytes, name: str = "<bytes>") -> tuple[Header, int]:
         raise LfzError(f"{name}: not a .lfz file (bad magic {magic!r})")
     if flags != 0:
         raise LfzError(f"{name}: unknown flags {flags:#x} (file corrupt or newer)")
-    if version != CONTAINER_VERSION:
-        raise LfzError(
-            f"{name}: .lfz version {version} unsupported (this reads {CONTAINER_VERSION})")
+    if version not in READ_VERSIONS:
+        raise LfzError(f"{name}: .lfz version {version} unsupported (this reads "
+                       f"{', '.join(map(str, READ_VERSIONS))})")
     if hlen > MAX_HEADER or _PRE.size + hlen > len(data):
         raise LfzError(f"{name}: truncated header ({hlen} bytes declared)")
     hbytes = data[_PRE.size : _PRE.size + hlen]
@@ -203,6 +271,15 @@ def parse_header(data: bytes, name: str = "<bytes>") -> tuple[Header, int]:
         raise LfzError(f"{name}: invalid header: {str(exc).splitlines()[0]}") from exc
     if header.version != version:
         raise LfzError(f"{name}: header version {header.version} != preamble {version}")
+    p = header.prediction
+    if p is not None:
+        n = len(header.slabs)
+        if version < 2 or not len(p.ref_uv) == len(p.ref_bytes) == len(p.ref_crc) == n:
+            raise LfzError(f"{name}: prediction tables for the wrong number of slabs")
+        for k in range(n):
+            if not 1 <= len(p.ref_uv[k]) == len(p.ref_bytes[k]) == len(p.ref_crc[k]) <= 256 or any(
+                    len(uv) != 2 for uv in p.ref_uv[k]):
+                raise LfzError(f"{name}: slab {k}: inconsistent reference tables")
     for j, st in enumerate(header.stages):
         if min(st.tile) < 1 or int(np.prod(st.tile)) > 65535:
             raise LfzError(f"{name}: stage {j}: invalid tile {st.tile}")
@@ -290,8 +367,41 @@ def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
             srs.append(sr)
             scs.append(sc)
         stages.append(VQStage(tile, codebooks[j], idx, srs, scs))
+    prediction = _read_prediction(header, slabs, section, name)
     if pos != end:
         raise LfzError(f"{name}: {end - pos} unexpected bytes after the last section")
     bg = header.background_rgb
-    source = VQSource(slabs, stages, (bg[0], bg[1], bg[2]), dict(header.metadata))
+    try:
+        source = VQSource(slabs, stages, (bg[0], bg[1], bg[2]), dict(header.metadata),
+                          prediction)
+    except GeometryError as exc:
+        raise LfzError(f"{name}: inconsistent sections: {exc}") from exc
     return source, header
+
+
+def _read_prediction(header: Header, slabs: list[LightSlab], section: Any,
+                     name: str) -> ViewPrediction | None:
+    p = header.prediction
+    if p is None:
+        return None
+    refs, uvs, entries = [], [], []
+    for k, slab in enumerate(slabs):
+        nt, ns = slab.shape[2:]
+        imgs = []
+        for i, (blen, crc) in enumerate(zip(p.ref_bytes[k], p.ref_crc[k], strict=True)):
+            blob = section(f"reference {k}/{i}", blen)
+            try:
+                img = decode_ref(blob, (nt, ns))
+            except RefCodecError as exc:
+                raise LfzError(f"{name}: slab {k} reference {i}: {exc}") from exc
+            if ref_crc(img) != crc:
+                raise LfzError(f"{name}: slab {k} reference {i} decodes differently here than "
+                               "when it was written (WebP decoder mismatch)")
+            imgs.append(img)
+        refs.append(np.stack(imgs))
+        uvs.append(np.asarray(p.ref_uv[k], np.int64).reshape(-1, 2))
+        grid = block_grid_shape(slab.shape, p.block_uv, p.block_st)
+        n = int(np.prod(grid))
+        b = np.frombuffer(section(f"prediction entries {k}", 2 * n), np.uint8)
+        entries.append(((b[:n].astype(np.uint16) << 8) | b[n:].astype(np.uint16)).reshape(grid))
+    return ViewPrediction(refs, uvs, entries, p.block_uv, p.block_st, p.n_disp)

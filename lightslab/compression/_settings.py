@@ -16,6 +16,19 @@ Modes
 * ``residual``: two-stage residual VQ (``codebook`` then ``codebook2`` on what stage 1
   left), ordered codebooks and byte planes. A fetch reads two indices and two codewords.
 
+* ``predictive``: every view predicted from a few reference views (one per
+  ``ref_spacing`` x ``ref_spacing`` views, WebP-coded at ``ref_quality``, 101 = lossless), shifted by a
+  disparity chosen per block of ``pred_block_uv`` x ``pred_block_uv`` views and
+  ``pred_block`` x ``pred_block`` st pixels (|d| <= ``max_disparity`` st px per uv step,
+  quarter-pixel steps); what the prediction misses is VQ-coded by ``codebook`` on
+  ``tile``. A fetch reads one block entry, four reference pixels and one codeword: still
+  O(1). See
+  :mod:`lightslab.lightfield._vqpred`.
+
+Every mode may set ``rd_lambda`` > 0: entropy-constrained encoding, each tile takes the
+codeword minimising squared error + ``rd_lambda`` x its code length in bits (see
+:func:`~._vqcodec.rd_select`); decoding is unchanged.
+
 Every mode may add ``shear`` (``"auto"`` or a disparity in st pixels per uv step): tiles
 sheared along a focal plane (see :mod:`lightslab.lightfield._vq`).
 """
@@ -27,9 +40,10 @@ from typing import Any, Literal
 
 from lightslab.lightfield._vq import Tile
 
-Mode = Literal["paper", "ordered", "ycc", "residual"]
-MODES: tuple[str, ...] = ("paper", "ordered", "ycc", "residual")
-Entropy = Literal["zstd", "gzip"]
+Mode = Literal["paper", "ordered", "ycc", "residual", "predictive"]
+MODES: tuple[str, ...] = ("paper", "ordered", "ycc", "residual", "predictive")
+Entropy = Literal["zstd", "gzip", "xz", "ppmd"]
+ENTROPY_CODERS: tuple[str, ...] = ("zstd", "gzip", "xz", "ppmd")
 
 
 @dataclass(frozen=True)
@@ -57,12 +71,19 @@ class CompressionSettings:
     shear: str | float | None = None
     chunk_tiles: int = 1 << 16
     search: Literal["auto", "exact", "ivf"] = "auto"
+    ref_spacing: int = 8
+    ref_quality: int = 90
+    pred_block: int = 4
+    pred_block_uv: int = 4
+    max_disparity: float = 8.0
+    rd_lambda: float = 0.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"unknown mode {self.mode!r}; choose one of {', '.join(MODES)}")
-        if self.entropy not in ("zstd", "gzip"):
-            raise ValueError(f"unknown entropy coder {self.entropy!r}; use zstd or gzip")
+        if self.entropy not in ENTROPY_CODERS:
+            raise ValueError(f"unknown entropy coder {self.entropy!r}; use one of "
+                             f"{', '.join(ENTROPY_CODERS)}")
         for name, k in (("codebook", self.codebook), ("codebook2", self.codebook2)):
             if not 1 <= int(k) <= 65536:
                 raise ValueError(f"{name} must hold 1..65536 codewords, got {k}")
@@ -72,10 +93,30 @@ class CompressionSettings:
             raise ValueError(f"tile must be four sizes >= 1, got {self.tile}")
         if isinstance(self.shear, str) and self.shear != "auto":
             raise ValueError(f"shear must be None, 'auto' or a number, got {self.shear!r}")
+        if self.ref_spacing < 1:
+            raise ValueError(f"ref_spacing must be >= 1 view, got {self.ref_spacing}")
+        if not 1 <= self.ref_quality <= 101:
+            raise ValueError(f"ref_quality must lie in 1..100 (lossy WebP) or be 101 "
+                             f"(lossless), got {self.ref_quality}")
+        for name, b in (("pred_block", self.pred_block), ("pred_block_uv", self.pred_block_uv)):
+            if b < 1 or b & (b - 1):
+                raise ValueError(f"{name} must be a power of two, got {b}")
+        if not 0.0 <= self.max_disparity <= 31.75:
+            raise ValueError(f"max_disparity must lie in 0..31.75 st px per uv step, "
+                             f"got {self.max_disparity}")
+        if not 0.0 <= self.rd_lambda < 1e9:
+            raise ValueError(f"rd_lambda must be >= 0, got {self.rd_lambda}")
+        if self.mode == "predictive" and self.shear is not None:
+            raise ValueError("predictive mode aligns views by its own disparities; drop shear")
 
     @property
     def stage_codebooks(self) -> tuple[int, ...]:
         return (self.codebook, self.codebook2) if self.mode == "residual" else (self.codebook,)
+
+    @property
+    def n_disp(self) -> int:
+        """Disparities the predictive mode searches: quarter pixels in +-max_disparity."""
+        return 2 * round(4 * self.max_disparity) + 1
 
     @property
     def ordered(self) -> bool:

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from lightslab.lightfield import LightField
 from lightslab.lightfield._vq import Tile, VQSource, VQStage, tiled_grid_shape
+from lightslab.lightfield._vqpred import ViewPrediction
 
 from ._settings import CompressionSettings
 from ._tiles import grid_to_tiles, sheared_grid
@@ -191,7 +192,7 @@ def shear_shifts(disparity: float, n: int) -> NDArray[np.int64]:
 # -- training ---------------------------------------------------------------------------------
 def _unique_rows(x: NDArray[np.uint8]) -> NDArray[np.uint8]:
     flat = np.ascontiguousarray(x.reshape(x.shape[0], -1))
-    view = flat.view(np.dtype((np.void, flat.shape[1])))
+    view = flat.view(np.dtype((np.void, flat.shape[1] * flat.itemsize)))
     _, first = np.unique(view, return_index=True)
     return flat[np.sort(first)].reshape(-1, *x.shape[1:])
 
@@ -284,6 +285,14 @@ class TrainResult:
     codebooks: list[NDArray[np.int16]]  # per stage (K, n, 3) in sample space
     train_s: float
     n_train: int
+    code_bits: list[NDArray[np.float32]] = field(default_factory=list)  # per stage -log2 p
+
+
+def code_lengths(ids: NDArray[np.int64], k: int) -> NDArray[np.float32]:
+    """Ideal code length (bits) of each codeword from its use by the training tiles
+    (add-one smoothed): the rate term of entropy-constrained encoding."""
+    counts = np.bincount(ids, minlength=k).astype(np.float64) + 1.0
+    return (-np.log2(counts / counts.sum())).astype(np.float32)
 
 
 def train_codebooks(
@@ -312,6 +321,7 @@ def train_codebooks(
     x = train_u8.astype(np.float32)
     recon = np.zeros_like(x)
     codebooks: list[NDArray[np.int16]] = []
+    bits: list[NDArray[np.float32]] = []
     for j, k_req in enumerate(settings.stage_codebooks):
         if progress:
             progress("train", j, len(settings.stage_codebooks))
@@ -322,10 +332,37 @@ def train_codebooks(
         codebooks.append(cb)
         ids = nearest(resid.reshape(len(x), -1), cb.reshape(cb.shape[0], -1).astype(np.float32),
                       settings.search)
+        bits.append(code_lengths(ids, cb.shape[0]))
+        if settings.rd_lambda > 0:  # the next stage trains on what rate-aware coding leaves
+            ids = rd_select(resid.reshape(len(x), -1),
+                            cb.reshape(cb.shape[0], -1).astype(np.float32), bits[-1],
+                            settings.rd_lambda, settings.search)
         recon = recon + cb[ids].astype(np.float32)
     if progress:
         progress("train", len(codebooks), len(codebooks))
-    return TrainResult(codebooks, time.perf_counter() - t0, int(n_train))
+    return TrainResult(codebooks, time.perf_counter() - t0, int(n_train), bits)
+
+
+RD_CANDIDATES = 16
+
+
+def rd_select(x: F32, codebook: F32, bits: NDArray[np.float32], lam: float,
+              search: str = "auto") -> NDArray[np.int64]:
+    """Entropy-constrained choice: among the ``RD_CANDIDATES`` nearest codewords, the one
+    minimising ``squared error + lam * code bits`` (``lam`` in squared sample levels per
+    bit, summed over the tile). The decoder is unchanged; only the index statistics (and
+    so the entropy-coded file) shrink, at a controlled cost in error."""
+    cb = np.ascontiguousarray(codebook, dtype=np.float32)
+    q = np.ascontiguousarray(x, dtype=np.float32)
+    m = min(RD_CANDIDATES, cb.shape[0])
+    faiss = _faiss()
+    index = faiss.IndexFlatL2(cb.shape[1])
+    index.add(cb)
+    dist, ids = index.search(q, m)
+    cost = dist + np.float32(lam) * bits[np.maximum(ids, 0)]
+    cost[ids < 0] = np.inf
+    pick = np.argmin(cost, axis=1)
+    return ids[np.arange(len(q)), pick].astype(np.int64)
 
 
 def _train_stage(
@@ -337,7 +374,8 @@ def _train_stage(
     colour: str,
     j: int,
 ) -> NDArray[np.int16]:
-    lo, hi = (0, 255) if j == 0 else (-255, 255)
+    signed = train_u8 is None or train_u8.dtype.kind == "i"  # residuals (later stages, predictive)
+    lo, hi = (-255, 255) if signed else (0, 255)
     if train_u8 is not None:
         uniq = _unique_rows(train_u8)
         if uniq.shape[0] <= k_req:
@@ -356,23 +394,28 @@ def _train_stage(
 
 # -- encoding ---------------------------------------------------------------------------------
 def encode_chunk(
-    tiles_u8: NDArray[np.uint8], codebooks: list[NDArray[np.int16]], search: str = "auto"
+    tiles_u8: NDArray[Any], codebooks: list[NDArray[np.int16]], search: str = "auto",
+    code_bits: list[NDArray[np.float32]] | None = None, rd_lambda: float = 0.0,
 ) -> list[Any]:
-    """Indices of every stage for a chunk of tiles (N, n, 3): the residual chain."""
+    """Indices of every stage for a chunk of tiles (N, n, 3): the residual chain
+    (entropy-constrained with ``rd_lambda > 0``, see :func:`rd_select`)."""
     x = tiles_u8.reshape(tiles_u8.shape[0], -1).astype(np.float32)
     out = []
-    for cb in codebooks:
+    for j, cb in enumerate(codebooks):
         cbf = cb.reshape(cb.shape[0], -1).astype(np.float32)
-        ids = nearest(x, cbf, search)
+        if rd_lambda > 0 and code_bits is not None:
+            ids = rd_select(x, cbf, code_bits[j], rd_lambda, search)
+        else:
+            ids = nearest(x, cbf, search)
         x = x - cbf[ids]
         out.append(ids.astype(np.uint16 if cb.shape[0] <= 65536 else np.uint32))
     return out
 
 
 def _chunk_task(tf: TiledField, chunk: tuple[int, int, int], codebooks: list[Any],
-                search: str) -> list[Any]:
+                search: str, rd: tuple[Any, float]) -> list[Any]:
     k, vt0, vt1 = chunk
-    return encode_chunk(tf.tiles(k, vt0, vt1), codebooks, search)
+    return encode_chunk(tf.tiles(k, vt0, vt1), codebooks, search, *rd)
 
 
 def encode_all(
@@ -381,12 +424,15 @@ def encode_all(
     settings: CompressionSettings,
     scheduler: str | Any | None = None,
     progress: Progress | None = None,
+    code_bits: list[NDArray[np.float32]] | None = None,
 ) -> list[list[NDArray[np.integer]]]:
     """``indices[stage][slab]`` grids. ``scheduler``: None (in-process), a dask.distributed
-    ``Client``, or a scheduler address."""
+    ``Client``, or a scheduler address. ``code_bits`` (from training) are needed when
+    ``settings.rd_lambda > 0``."""
     chunks = tf.chunks(settings.chunk_tiles)
     results: list[list[Any]] = []
-    for i, r in enumerate(_run_chunks(tf, chunks, codebooks, scheduler, settings.search)):
+    rd = (code_bits, settings.rd_lambda if code_bits else 0.0)
+    for i, r in enumerate(_run_chunks(tf, chunks, codebooks, scheduler, settings.search, rd)):
         results.append(r)
         if progress:
             progress("encode", i + 1, len(chunks))
@@ -402,11 +448,11 @@ def encode_all(
 
 def _run_chunks(
     tf: TiledField, chunks: list[tuple[int, int, int]], codebooks: list[Any],
-    scheduler: str | Any | None, search: str,
+    scheduler: str | Any | None, search: str, rd: tuple[Any, float],
 ) -> Iterator[list[Any]]:
     if scheduler is None:
         for c in chunks:
-            yield _chunk_task(tf, c, codebooks, search)
+            yield _chunk_task(tf, c, codebooks, search, rd)
         return
     from distributed import Client
 
@@ -418,7 +464,7 @@ def _run_chunks(
         for c in chunks:
             k, vt0, vt1 = c
             futures.append(client.submit(encode_chunk, tf.tiles(k, vt0, vt1), cb_future,
-                                         search, pure=False))
+                                         search, *rd, pure=False))
         for f in futures:  # in chunk order, so the result never depends on timing
             yield f.result()
     finally:
@@ -428,11 +474,11 @@ def _run_chunks(
 
 def build_source(
     tf: TiledField, codebooks: list[NDArray[np.int16]], indices: list[list[Any]],
-    metadata: dict[str, Any] | None = None,
+    metadata: dict[str, Any] | None = None, prediction: ViewPrediction | None = None,
 ) -> VQSource:
     stages = [
         VQStage(tf.tile, cb, indices[j], list(tf.shift_row), list(tf.shift_col))
         for j, cb in enumerate(codebooks)
     ]
     return VQSource(list(tf.lf.slabs), stages, tuple(tf.lf.background_rgb),  # type: ignore[arg-type]
-                    dict(metadata or {}))
+                    dict(metadata or {}), prediction)

@@ -171,7 +171,11 @@ def _module_digest(module_name: str) -> str:
     fetch's module (and this one) are folded into the kernel's argument types instead; an
     edit to either then compiles afresh rather than reusing a stale kernel."""
     module = sys.modules[module_name]
-    text = Path(module.__file__ or "").read_bytes() if getattr(module, "__file__", None) else b""
+    text = b""
+    # the fetch module names the helper modules its fetches call in ``_NUMBA_DEPS``
+    for name in (module_name, *getattr(module, "_NUMBA_DEPS", ())):
+        f = getattr(sys.modules[name], "__file__", None)
+        text += Path(f).read_bytes() if f else b""
     return hashlib.sha1(text + Path(__file__).read_bytes()).hexdigest()[:12]
 
 

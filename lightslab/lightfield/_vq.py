@@ -37,6 +37,9 @@ Numba layout (``numba_src``)
 * one stage otherwise: ``(idx, cb, tab, meta)`` with ``cb`` the packed RGB codebook, uint32
   ``r | g << 8 | b << 16`` flattened ``(K * n)``, so a fetch is table lookups plus two loads
   (index, then codeword sample);
+* predictive VQ (a :class:`~._vqpred.ViewPrediction` plus residual stages): the residual
+  stages' data as for several stages, then the prediction's arrays;
+  :func:`fetch_vqp1_pow2` (one stage, power-of-two tiles) or :func:`fetch_vqp` (tables);
 * several stages: ``cb`` is int64 with 16-bit lanes ``(r + 1024) | (g + 1024) << 16 |
   (b + 1024) << 32`` per stage; lanes are added over stages, then unbiased and clamped.
 
@@ -58,6 +61,9 @@ from ._lightfield import LightField
 from ._quad import GeometryError
 from ._slab import LightSlab
 from ._source import fetch_tagged, tagged_src, unpack_rgb
+from ._vqpred import ViewPrediction, pred_lanes
+
+_NUMBA_DEPS = ("lightslab.lightfield._vqpred",)
 
 Tile = tuple[int, int, int, int]
 LANE_BIAS = 1024
@@ -212,12 +218,12 @@ def fetch_vq(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int)
 
 
 @nb.njit(inline="always", cache=True)
-def fetch_vq_multi(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
-    """Residual multi-stage VQ sample: sum of each stage's codeword sample, clamped."""
-    idx, cb, tab, meta, n_slabs = src
+def _multi_lanes(idx: Any, cb: Any, tab: Any, meta: Any, n: int, k: int, iv: int, iu: int,
+                 row: int, col: int) -> np.int64:
+    """Summed biased lanes of every stage (table subscripting, any tile and shear)."""
     acc = np.int64(0)
-    for j in range(meta.shape[0] // n_slabs[0]):
-        r = j * n_slabs[0] + k
+    for j in range(meta.shape[0] // n):
+        r = j * n + k
         a = (
             tab[meta[r, 1] + iv]
             + tab[meta[r, 2] + iu]
@@ -226,7 +232,34 @@ def fetch_vq_multi(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col
         )
         code = np.int64(idx[meta[r, 0] + (a >> 16)])
         acc += cb[meta[r, 7] + code * meta[r, 8] + (a & 0xFFFF)]
+    return acc
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vq_multi(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    """Residual multi-stage VQ sample: sum of each stage's codeword sample, clamped."""
+    idx, cb, tab, meta, n_slabs = src
+    acc = _multi_lanes(idx, cb, tab, meta, n_slabs[0], k, iv, iu, row, col)
     return _unbias_pack(acc, meta.shape[0] // n_slabs[0])
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqp(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    """Predictive VQ sample: the view prediction plus every residual stage, clamped
+    (``src`` as :func:`fetch_vq_multi`'s, then :meth:`ViewPrediction.numba_parts`)."""
+    idx, cb, tab, meta, n_slabs, lanes, ent, ptab, pm = src
+    acc = _multi_lanes(idx, cb, tab, meta, n_slabs[0], k, iv, iu, row, col)
+    acc += np.int64(pred_lanes(lanes, ent, ptab, pm, k, iv, iu, row, col))
+    return _unbias_pack(acc, meta.shape[0] // n_slabs[0])
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqp1_pow2(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    """Predictive VQ, one residual stage on unsheared power-of-two tiles (no stage loop)."""
+    idx, cb, meta, lanes, ent, ptab, pm = src
+    acc = np.int64(pred_lanes(lanes, ent, ptab, pm, k, iv, iu, row, col))
+    acc += _lanes_pow2(idx, cb, meta, k, iv, iu, row, col)
+    return _unbias_pack(acc, 1)
 
 
 @nb.njit(inline="always", cache=True)
@@ -290,10 +323,13 @@ class VQSource:
     stages: list[VQStage]
     background_rgb: tuple[int, int, int] = (0, 0, 0)
     metadata: dict[str, Any] = field(default_factory=dict)
+    prediction: ViewPrediction | None = None
 
     def __post_init__(self) -> None:
         if not self.stages:
             raise GeometryError("a VQ light field needs at least one stage")
+        if self.prediction is not None:
+            self.prediction.validate(self.slabs)
         for j, st in enumerate(self.stages):
             if st.tile_samples > MAX_TILE_SAMPLES or min(st.tile) < 1:
                 raise GeometryError(f"stage {j}: tile {st.tile} must hold 1..65535 samples")
@@ -338,7 +374,7 @@ class VQSource:
         cb_parts: list[NDArray[Any]] = []
         meta = np.zeros((len(self.stages) * n_slabs, 9), dtype=np.int64)
         idx_off = tab_off = cb_off = 0
-        single = len(self.stages) == 1
+        single = len(self.stages) == 1 and self.prediction is None
         for j, st in enumerate(self.stages):
             V, U, T, S = st.tile
             cbv = st.codebook.astype(np.int64)
@@ -374,6 +410,12 @@ class VQSource:
         idx = np.concatenate(idx_parts)
         tab = np.concatenate(tab_parts).astype(np.int64)
         cb = np.concatenate(cb_parts)
+        if self.prediction is not None:
+            pred = self.prediction.numba_parts(self.slabs)
+            n_arr = np.array([n_slabs], np.int64)
+            if self._pow2_unsheared and len(self.stages) == 1:
+                return fetch_vqp1_pow2, (idx, cb.astype(np.int64), self._pow2_meta(meta), *pred)
+            return fetch_vqp, (idx, cb.astype(np.int64), tab, meta, n_arr, *pred)
         if (
             self._pow2_unsheared
             and len(self.stages) <= 2
@@ -400,17 +442,22 @@ class VQSource:
                 m2[k] = (meta[k, 0], g[1], g[2], g[3], *logs)
             return fetch_vq_pow2, (idx, cb.astype(np.uint32), m2)
         if len(self.stages) == 2 and self._pow2_unsheared:
-            m3 = np.zeros((2 * n_slabs, 9), dtype=np.int64)
-            for j, st in enumerate(self.stages):
-                logs = [int(t).bit_length() - 1 for t in st.tile]
-                for k, slab in enumerate(self.slabs):
-                    g = tiled_grid_shape(slab.shape, st.tile, *self.shifts(j, k))
-                    r = j * n_slabs + k
-                    m3[r] = (meta[r, 0], g[1], g[2], g[3], *logs, meta[r, 7])
-            return fetch_vq2_pow2, (idx, cb.astype(np.int64), m3)
+            return fetch_vq2_pow2, (idx, cb.astype(np.int64), self._pow2_meta(meta))
         if single:
             return fetch_vq, (idx, cb.astype(np.uint32), tab, meta)
         return fetch_vq_multi, (idx, cb.astype(np.int64), tab, meta, np.array([n_slabs], np.int64))
+
+    def _pow2_meta(self, meta: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Per stage and slab ``(idx_offset, NUt, NTt, NSt, log2 V, U, T, S, cb_offset)``."""
+        n_slabs = len(self.slabs)
+        m3 = np.zeros((len(self.stages) * n_slabs, 9), dtype=np.int64)
+        for j, st in enumerate(self.stages):
+            logs = [int(t).bit_length() - 1 for t in st.tile]
+            for k, slab in enumerate(self.slabs):
+                g = tiled_grid_shape(slab.shape, st.tile, *self.shifts(j, k))
+                r = j * n_slabs + k
+                m3[r] = (meta[r, 0], g[1], g[2], g[3], *logs, meta[r, 7])
+        return m3
 
     def _product_2222(self, m4: NDArray[np.int64]) -> tuple[Any, tuple[Any, ...]]:
         """Two small stages as one: every (codeword 1, codeword 2) sum, clamped and packed,

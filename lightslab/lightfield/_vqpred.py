@@ -1,0 +1,255 @@
+"""Disparity-compensated view prediction for predictive VQ (O(1) per sample).
+
+Model
+-----
+Every view ``(iv, iu)`` of a slab is predicted from one of a few *reference views* (decoded
+images of chosen views), shifted along the focal direction: for a disparity ``d`` (st
+pixels per uv step, positive beyond the st plane as in the renderer's refocus)
+
+    pred(iv, iu, row, col) = ref(row - g_row * d * (iv - rv), col - g_col * d * (iu - ru))
+
+with ``(rv, ru)`` the reference's uv index and ``(g_col, g_row)`` the slab's disparity
+signs (:meth:`LightSlab.disparity_signs`). The reference is read bilinearly at quarter-pixel
+precision (shifts are rounded to quarters, positions clamped to the image), in integers,
+so the encoder and every decoder compute exactly the same prediction.
+
+The choice of reference and disparity is constant over *blocks*: ``block_uv x block_uv``
+views times ``block_st x block_st`` st pixels (both powers of two). ``entries[k]`` holds,
+per block ``(iv >> log2 block_uv, iu >> .., row >> log2 block_st, col >> ..)``, the value
+``ref << 8 | d_index`` with ``d = (d_index - d_zero) / 4`` and ``d_zero = (n_disp - 1) // 2``.
+
+A predictive VQ sample is ``clamp(pred + sum of the residual stages' codeword samples)``
+(see :mod:`._vq`). Memory after loading: the decoded reference images plus the entry grids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
+
+from ._quad import GeometryError
+from ._slab import LightSlab
+
+QUARTER = 4  # sub-pixel steps per st pixel
+MAX_REFS = 256
+MAX_DISP = 256
+_ONES = np.uint64(1 | (1 << 16) | (1 << 32))
+_MASK12 = np.uint64(0xFFF | (0xFFF << 16) | (0xFFF << 32))
+
+
+@dataclass(frozen=True)
+class ViewPrediction:
+    """Per slab ``k``: ``refs[k]`` (R, NT, NS, 3) uint8 decoded reference images,
+    ``ref_uv[k]`` (R, 2) their ``(iv, iu)``, ``entries[k]`` the block grid (uint16, see the
+    module docstring). ``n_disp`` disparities ``(i - d_zero) / 4``, ``i < n_disp``."""
+
+    refs: list[NDArray[np.uint8]]
+    ref_uv: list[NDArray[np.int64]]
+    entries: list[NDArray[np.uint16]]
+    block_uv: int
+    block_st: int
+    n_disp: int
+
+    @property
+    def d_zero(self) -> int:
+        return (self.n_disp - 1) // 2
+
+    def grid_shape(self, slab: LightSlab) -> tuple[int, int, int, int]:
+        return block_grid_shape(slab.shape, self.block_uv, self.block_st)
+
+    def validate(self, slabs: list[LightSlab]) -> None:
+        for name, b in (("block_uv", self.block_uv), ("block_st", self.block_st)):
+            if b < 1 or b & (b - 1):
+                raise GeometryError(f"prediction {name} must be a power of two, got {b}")
+        if not 1 <= self.n_disp <= MAX_DISP:
+            raise GeometryError(f"prediction: n_disp must lie in 1..{MAX_DISP}, got {self.n_disp}")
+        if not len(self.refs) == len(self.ref_uv) == len(self.entries) == len(slabs):
+            raise GeometryError("prediction: one set of references and entries per slab needed")
+        for k, slab in enumerate(slabs):
+            nv, nu, nt, ns = slab.shape
+            refs, uv, ent = self.refs[k], self.ref_uv[k], self.entries[k]
+            if refs.ndim != 4 or refs.shape[1:] != (nt, ns, 3) or not 1 <= refs.shape[0] <= MAX_REFS:
+                raise GeometryError(f"{slab.name}: reference images {refs.shape}, expected "
+                                    f"(1..{MAX_REFS}, {nt}, {ns}, 3)")
+            if uv.shape != (refs.shape[0], 2) or uv.min() < 0 or (uv[:, 0] >= nv).any() or (
+                    uv[:, 1] >= nu).any():
+                raise GeometryError(f"{slab.name}: reference uv indices invalid: {uv.tolist()}")
+            if tuple(ent.shape) != self.grid_shape(slab):
+                raise GeometryError(f"{slab.name}: prediction entries {ent.shape}, expected "
+                                    f"{self.grid_shape(slab)}")
+            if ent.size and (int((ent >> 8).max()) >= refs.shape[0]
+                             or int((ent & 0xFF).max()) >= self.n_disp):
+                raise GeometryError(f"{slab.name}: prediction entry beyond its references "
+                                    "or disparities")
+
+    def numba_parts(self, slabs: list[LightSlab]) -> tuple[Any, ...]:
+        """``(lanes, ent, tab, pm)`` read by :func:`pred_lanes`.
+
+        ``lanes``: every reference image packed as uint32 ``r | g << 8 | b << 16``, row-major,
+        slab by slab (half the cache footprint of 16-bit lanes; spread when read); ``tab``:
+        per slab, the quarter-pixel shifts ``(R, n_disp, NV)`` along rows then ``(R, n_disp,
+        NU)`` along columns, per (reference, disparity, view), so a fetch needs no
+        reference coordinates; ``pm[k] = (ent_off, NUb, NTb, NSb, log2 block_uv, log2
+        block_st, lanes_off, row_tab, col_tab, NV, NU, NT, NS, n_disp)``.
+        """
+        lanes_parts, tab_parts, ent_parts = [], [], []
+        pmeta = np.zeros((len(slabs), 14), dtype=np.int64)
+        lane_off = tab_off = ent_off = 0
+        lbu = self.block_uv.bit_length() - 1
+        lbs = self.block_st.bit_length() - 1
+        for k, slab in enumerate(slabs):
+            nv, nu, nt, ns = slab.shape
+            g_col, g_row = slab.disparity_signs()
+            rows_t, cols_t = shift_tables(self.n_disp, self.ref_uv[k], nv, nu, g_row, g_col)
+            r = self.refs[k].astype(np.uint32)
+            lanes = r[..., 0] | (r[..., 1] << np.uint32(8)) | (r[..., 2] << np.uint32(16))
+            lanes_parts.append(lanes.reshape(-1))
+            _, NUb, NTb, NSb = self.grid_shape(slab)
+            pmeta[k] = (ent_off, NUb, NTb, NSb, lbu, lbs, lane_off, tab_off,
+                        tab_off + rows_t.size, nv, nu, nt, ns, self.n_disp)
+            lane_off += lanes.size
+            tab_parts += [rows_t.ravel(), cols_t.ravel()]
+            tab_off += rows_t.size + cols_t.size
+            ent_parts.append(np.ascontiguousarray(self.entries[k], np.uint16).ravel())
+            ent_off += ent_parts[-1].size
+        return (
+            np.concatenate(lanes_parts),
+            np.concatenate(ent_parts),
+            np.concatenate(tab_parts).astype(np.int64),
+            pmeta,
+        )
+
+
+def block_grid_shape(shape: tuple[int, int, int, int], block_uv: int,
+                     block_st: int) -> tuple[int, int, int, int]:
+    nv, nu, nt, ns = shape
+    return (-(-nv // block_uv), -(-nu // block_uv), -(-nt // block_st), -(-ns // block_st))
+
+
+def shift_tables(n_disp: int, ref_uv: NDArray[np.int64], nv: int, nu: int, g_row: float,
+                 g_col: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Quarter-pixel shifts ``(R, n_disp, NV)`` along rows, ``g_row * (i - d_zero) * (iv -
+    rv)``, and ``(R, n_disp, NU)`` along columns, per reference, disparity and view."""
+    dq = np.arange(n_disp, dtype=np.int64) - (n_disp - 1) // 2  # quarter pixels per uv step
+    dv = np.arange(nv, dtype=np.int64)[None, :] - ref_uv[:, :1]  # (R, NV)
+    du = np.arange(nu, dtype=np.int64)[None, :] - ref_uv[:, 1:2]
+    rows = int(g_row) * dq[None, :, None] * dv[:, None, :]
+    cols = int(g_col) * dq[None, :, None] * du[:, None, :]
+    return rows.astype(np.int64), cols.astype(np.int64)
+
+
+@nb.njit(inline="always", cache=True)
+def pred_at(lanes: Any, tab: Any, pm: Any, k: int, r: Any, di: Any,
+            iv: int, iu: int, row: int, col: int) -> np.uint64:
+    """Prediction lanes of sample (iv, iu, row, col) of slab ``k`` from its reference ``r``
+    at disparity index ``di`` (see the module docstring)."""
+    # unsigned subscripts (all are >= 0): no negative-index wraparound tests on this path
+    kk = np.uint64(k)
+    nt = pm[kk, 11]
+    ns = pm[kk, 12]
+    rd = r * pm[kk, 13] + di
+    sq_r = tab[np.uint64(pm[kk, 7] + rd * pm[kk, 9] + iv)]
+    sq_c = tab[np.uint64(pm[kk, 8] + rd * pm[kk, 10] + iu)]
+    y = row * 4 - sq_r
+    x = col * 4 - sq_c
+    fy = y & 3
+    fx = x & 3
+    y0 = min(max(y >> 2, 0), nt - 1)
+    y1 = min(max((y >> 2) + 1, 0), nt - 1)
+    x0 = min(max(x >> 2, 0), ns - 1)
+    x1 = min(max((x >> 2) + 1, 0), ns - 1)
+    base = pm[kk, 6] + r * nt * ns
+    wx1 = np.uint64(fx)
+    wx0 = np.uint64(4 - fx)
+    r0 = base + y0 * ns
+    r1 = base + y1 * ns
+    top = _spread(lanes[np.uint64(r0 + x0)]) * wx0 + _spread(lanes[np.uint64(r0 + x1)]) * wx1
+    bot = _spread(lanes[np.uint64(r1 + x0)]) * wx0 + _spread(lanes[np.uint64(r1 + x1)]) * wx1
+    acc = top * np.uint64(4 - fy) + bot * np.uint64(fy)
+    return ((acc + np.uint64(8) * _ONES) >> np.uint64(4)) & _MASK12
+
+
+@nb.njit(inline="always", cache=True)
+def _spread(p: Any) -> np.uint64:
+    v = np.uint64(p)
+    return (v & np.uint64(0xFF)) | ((v & np.uint64(0xFF00)) << np.uint64(8)) | (
+        (v & np.uint64(0xFF0000)) << np.uint64(16))
+
+
+@nb.njit(inline="always", cache=True)
+def pred_lanes(lanes: Any, ent: Any, tab: Any, pm: Any, k: int, iv: int, iu: int,
+               row: int, col: int) -> np.uint64:
+    """Prediction lanes ``r | g << 16 | b << 32`` of one sample (entry lookup, then
+    :func:`pred_at`)."""
+    kk = np.uint64(k)
+    lbu = pm[kk, 4]
+    lbs = pm[kk, 5]
+    e = np.int64(ent[np.uint64(pm[kk, 0] + (((iv >> lbu) * pm[kk, 1] + (iu >> lbu)) * pm[kk, 2]
+                                           + (row >> lbs)) * pm[kk, 3] + (col >> lbs))])
+    return pred_at(lanes, tab, pm, k, e >> 8, e & 0xFF, iv, iu, row, col)
+
+
+@nb.njit(parallel=True, cache=True)
+def predict_slab(lanes: Any, ent: Any, tab: Any, pm: Any, k: int) -> Any:
+    """Every sample's prediction of slab ``k``: (NV, NU, NT, NS, 3) int16."""
+    nv, nu, nt, ns = pm[k, 9], pm[k, 10], pm[k, 11], pm[k, 12]
+    out = np.empty((nv, nu, nt, ns, 3), dtype=np.int16)
+    for i in nb.prange(nv * nu):
+        iv = i // nu
+        iu = i % nu
+        for r in range(nt):
+            for c in range(ns):
+                p = pred_lanes(lanes, ent, tab, pm, k, iv, iu, r, c)
+                out[iv, iu, r, c, 0] = p & 0xFFFF
+                out[iv, iu, r, c, 1] = (p >> 16) & 0xFFFF
+                out[iv, iu, r, c, 2] = (p >> 32) & 0xFFFF
+    return out
+
+
+@nb.njit(parallel=True, cache=True)
+def search_entries(a: Any, lanes: Any, tab: Any, pm: Any, k: int, cands: Any) -> Any:
+    """Encoder side: per block, the candidate entry (``ref << 8 | d_index``, local ref
+    numbering) with the least squared error over the block's samples of ``a`` (NV, NU,
+    NT, NS, 3) uint8. ``cands[(bv * NUb + bu)]`` lists candidates, -1 padded, in order of
+    preference (the first of equal errors wins)."""
+    nv, nu, nt, ns = pm[k, 9], pm[k, 10], pm[k, 11], pm[k, 12]
+    NUb, NTb, NSb = pm[k, 1], pm[k, 2], pm[k, 3]
+    bu_n = np.int64(1) << pm[k, 4]
+    bs_n = np.int64(1) << pm[k, 5]
+    NVb = -(-nv // bu_n)
+    out = np.zeros((NVb, NUb, NTb, NSb), dtype=np.uint16)
+    for i in nb.prange(NVb * NUb * NTb):
+        bv = i // (NUb * NTb)
+        bu = (i // NTb) % NUb
+        tb = i % NTb
+        bb = bv * NUb + bu
+        for sb in range(NSb):
+            best = np.int64(-1)
+            best_e = np.int64(1) << 62
+            for ci in range(cands.shape[1]):
+                e_c = cands[bb, ci]  # scalar reads: no row views in a parallel loop
+                if e_c < 0:
+                    break
+                rr = e_c >> 8
+                di = e_c & 0xFF
+                sse = np.int64(0)
+                for iv in range(bv * bu_n, min(nv, (bv + 1) * bu_n)):
+                    for iu in range(bu * bu_n, min(nu, (bu + 1) * bu_n)):
+                        for r in range(tb * bs_n, min(nt, (tb + 1) * bs_n)):
+                            for c in range(sb * bs_n, min(ns, (sb + 1) * bs_n)):
+                                p = pred_at(lanes, tab, pm, k, rr, di, iv, iu, r, c)
+                                d0 = np.int64(p & 0xFFFF) - np.int64(a[iv, iu, r, c, 0])
+                                d1 = np.int64((p >> 16) & 0xFFFF) - np.int64(a[iv, iu, r, c, 1])
+                                d2 = np.int64((p >> 32) & 0xFFFF) - np.int64(a[iv, iu, r, c, 2])
+                                sse += d0 * d0 + d1 * d1 + d2 * d2
+                    if sse >= best_e:  # already worse: skip the block's other views
+                        break
+                if sse < best_e:
+                    best_e = sse
+                    best = e_c
+            out[bv, bu, tb, sb] = best
+    return out
