@@ -75,11 +75,15 @@ def numpy_prediction(src: Any, k: int) -> np.ndarray:
     return out
 
 
-@pytest.mark.parametrize(("tile", "kind"), [((2, 2, 2, 2), "fetch_vqp1_pow2"),
-                                            ((1, 3, 3, 2), "fetch_vqp")])
-def test_predictive_decode_matches_model(tmp_path: Path, tile: Any, kind: str) -> None:
+@pytest.mark.parametrize(("tile", "kind", "max_d"), [
+    ((2, 2, 2, 2), "fetch_vqp1_pow2", 8.0),
+    ((1, 3, 3, 2), "fetch_vqp", 8.0),
+    ((2, 2, 2, 2), "fetch_vqp1_pow2", 31.75),  # the largest range: shifts far off the image
+])
+def test_predictive_decode_matches_model(tmp_path: Path, tile: Any, kind: str,
+                                         max_d: float) -> None:
     lf = synthetic_lf(nv=5, nu=6, nt=13, ns=11, n_slabs=2)  # odd sizes: clamped edges
-    s = PRED.with_(tile=tile, ref_spacing=4, pred_block=4, pred_block_uv=2)
+    s = PRED.with_(tile=tile, ref_spacing=4, pred_block=4, pred_block_uv=2, max_disparity=max_d)
     res = compress_lightfield(lf, tmp_path / "p.lfz", s)
     src = load_lfz(res.path)
     assert src.numba_fetch.py_func.__name__ == kind
@@ -217,6 +221,13 @@ def test_rate_aware_encoding_shrinks_file(tmp_path: Path) -> None:
     p1 = compress_lightfield(lf, tmp_path / "p1.lfz",
                              FAST.with_(mode="ordered", codebook=128, rd_lambda=2000.0))
     assert p1.file_bytes < p0.file_bytes
+
+
+def test_too_many_references_refused(tmp_path: Path) -> None:
+    lf = LightField([make_slab(17, 16, 4, 4)], [np.zeros((16, 17, 4, 4, 3), np.uint8)])
+    with pytest.raises(ValueError, match="at most 255 fit"):
+        compress_lightfield(lf, tmp_path / "r.lfz", PRED.with_(ref_spacing=1))
+    assert not (tmp_path / "r.lfz").exists()
 
 
 def test_predictive_settings_refused() -> None:

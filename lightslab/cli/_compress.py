@@ -44,6 +44,15 @@ def _progress() -> tuple[Progress, Any]:
     return bar, report
 
 
+def _describe(s: dict[str, Any]) -> str:
+    """``mode UxVxTxS k=K`` plus what sets the mode apart (one line, for the console)."""
+    V, U, T, S = s["tile"]
+    k = f"k={s['codebook']}" + (f"+{s['codebook2']}" if s["mode"] == "residual" else "")
+    extra = f" refs/{s['ref_spacing']} q{s['ref_quality']}" if s["mode"] == "predictive" else ""
+    extra += f" rd {s['rd_lambda']:g}" if s.get("rd_lambda") else ""
+    return f"{s['mode']} {U}x{V}x{T}x{S} {k}{extra} {s['entropy']}"
+
+
 def register(app: typer.Typer) -> None:
     @app.command()
     def compress(
@@ -112,15 +121,14 @@ def register(app: typer.Typer) -> None:
                 if target_ratio is not None:
                     res, tried = compress_to_ratio(lf, out, target_ratio, s, scheduler, report)
                     for t in tried:
-                        st_ = t["settings"]
-                        console.print(f"  tried {st_['mode']} k={st_['codebook']}: "
+                        console.print(f"  tried {_describe(t['settings'])}: "
                                       f"{t['psnr_db']:.2f} dB at {t['ratio']:.1f}:1")
                 else:
                     res = compress_lightfield(lf, out, s, scheduler, report)
             t = res.times_s
             print(f"{out}: {res.file_bytes / 1e6:.3f} MB, ratio {res.ratio:.1f}:1 "
                   f"({res.bits_per_sample:.3f} bits/sample), PSNR {res.psnr_db:.2f} dB, "
-                  f"mode {res.settings.mode} k={res.settings.codebook}")
+                  f"mode {_describe(res.settings.to_dict())}")
             pred_s = f", predict {t['predict']:.1f} s" if t.get("predict") else ""
             print(f"times: load {load_s:.1f} s{pred_s}, train {t['train']:.1f} s, encode "
                   f"{t['encode']:.1f} s, write {t['write']:.1f} s")

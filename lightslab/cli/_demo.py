@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -51,12 +51,6 @@ def _simulated_scan(out: Path, frames: int, written: list[Path]) -> None:
     res = compress_lightfield(lf, lfz, CompressionSettings(codebook=1024))
     console.print(f"compressed -> {lfz}: {res.ratio:.0f}:1, {res.psnr_db:.1f} dB, "
                   f"{time.perf_counter() - t0:.1f} s")
-    t0 = time.perf_counter()
-    lfz_p = out / "sim_scan_predictive.lfz"
-    res_p = compress_lightfield(lf, lfz_p, CompressionSettings(
-        mode="predictive", codebook=256, ref_spacing=4, entropy="ppmd"))
-    console.print(f"compressed (predictive) -> {lfz_p}: {res_p.ratio:.0f}:1, "
-                  f"{res_p.psnr_db:.1f} dB, {time.perf_counter() - t0:.1f} s")
     source = load_lfz(lfz)
     cams = orbit_cameras(lf, frames, 256)
     imgs = [render_camera(source, cam, "uvst") for cam in cams]
@@ -64,9 +58,23 @@ def _simulated_scan(out: Path, frames: int, written: list[Path]) -> None:
     write_video(gif, np.stack(imgs), 12.0)
     p = out / "sim_view_from_lfz.png"
     write_image(p, imgs[0])
-    p_pred = out / "sim_view_from_predictive_lfz.png"
-    write_image(p_pred, render_camera(load_lfz(lfz_p), cams[0], "uvst"))
-    written += [store, lfz, lfz_p, p, p_pred, gif]
+    written += [store, lfz, p, gif]
+
+
+def _lego_predictive(lf: Any, out: Path, written: list[Path]) -> None:
+    """Dense views predict each other: predictive VQ at over 100:1, and a view from it."""
+    from lightslab.compression import CompressionSettings, compress_lightfield, load_lfz
+
+    t0 = time.perf_counter()
+    lfz = out / "lego_predictive.lfz"
+    res = compress_lightfield(lf, lfz, CompressionSettings(
+        mode="predictive", tile=(4, 4, 2, 2), codebook=256, ref_spacing=8, ref_quality=95,
+        entropy="ppmd"))
+    console.print(f"compressed Lego (predictive) -> {lfz}: {res.ratio:.0f}:1, "
+                  f"{res.psnr_db:.1f} dB, {time.perf_counter() - t0:.1f} s")
+    p = out / "lego_uv_3.5_12.25_uvst_from_predictive_lfz.png"
+    write_image(p, render_uv_view(load_lfz(lfz), 3.5, 12.25, 0, "uvst"))
+    written += [lfz, p]
 
 
 def demo_cmd(
@@ -96,6 +104,7 @@ def demo_cmd(
         p = out / "lego_refocus_aperture5.png"
         write_image(p, render_uv_view(lf, 8.0, 8.0, 0, "uvst", disparity=-1.0, aperture=5))
         written.append(p)
+        _lego_predictive(lf, out, written)
         t0 = time.perf_counter()
         cams = orbit_cameras(lf, frames, 256)
         imgs = [render_camera(lf, cam, "uvst") for cam in cams]

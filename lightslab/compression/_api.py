@@ -108,7 +108,7 @@ def compress_lightfield(
         coded = residual_field(lf, pred)
         if progress:
             progress("predict", 1, 1)
-    t_pred = time.perf_counter() - t0
+    t_pred = time.perf_counter() - t0 if pred is not None else 0.0
     shift_row, shift_col = _shifts(coded, s)
     tf = TiledField(coded, s.tile, shift_row, shift_col)
     tr = train_codebooks(tf, s, progress)

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from lightslab.lightfield import LightField
 from lightslab.lightfield._vqpred import (
+    MAX_REFS,
     ViewPrediction,
     block_grid_shape,
     predict_slab,
@@ -108,6 +109,9 @@ def build_prediction(lf: LightField, s: CompressionSettings) -> Prediction:
         a = np.asarray(lf.samples[k])[..., :3]
         uv = np.array([(iv, iu) for iv in ref_positions(nv, s.ref_spacing)
                        for iu in ref_positions(nu, s.ref_spacing)], dtype=np.int64)
+        if len(uv) > MAX_REFS - 1:
+            raise ValueError(f"{slab.name}: ref_spacing={s.ref_spacing} gives {len(uv)} "
+                             f"reference views; at most {MAX_REFS - 1} fit (raise ref_spacing)")
         bl = [encode_ref(np.ascontiguousarray(a[iv, iu], np.uint8), s.ref_quality)
               for iv, iu in uv]
         # a flat grey "reference" last: predicting nothing beats predicting badly
