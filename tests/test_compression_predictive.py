@@ -86,7 +86,7 @@ def test_predictive_decode_matches_model(tmp_path: Path, tile: Any, kind: str,
     s = PRED.with_(tile=tile, ref_spacing=4, pred_block=4, pred_block_uv=2, max_disparity=max_d)
     res = compress_lightfield(lf, tmp_path / "p.lfz", s)
     src = load_lfz(res.path)
-    assert src.numba_fetch.py_func.__name__ == kind
+    assert src.packed_fetch.py_func.__name__ == kind
     assert src.prediction is not None
     from lightslab.compression._tiles import crop_grid, tiles_to_grid
 

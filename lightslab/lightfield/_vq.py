@@ -254,12 +254,34 @@ def fetch_vqp(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int
 
 
 @nb.njit(inline="always", cache=True)
-def fetch_vqp1_pow2(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
-    """Predictive VQ, one residual stage on unsheared power-of-two tiles (no stage loop)."""
+def _vqp1_acc(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.int64:
     idx, cb, meta, lanes, ent, ptab, pm = src
     acc = np.int64(pred_lanes(lanes, ent, ptab, pm, k, iv, iu, row, col))
-    acc += _lanes_pow2(idx, cb, meta, k, iv, iu, row, col)
-    return _unbias_pack(acc, 1)
+    return acc + _lanes_pow2(idx, cb, meta, k, iv, iu, row, col)
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqp1_pow2(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    """Predictive VQ, one residual stage on unsheared power-of-two tiles (no stage loop)."""
+    return _unbias_pack(_vqp1_acc(src, k, iv, iu, row, col), 1)
+
+
+@nb.njit(inline="always", cache=True)
+def _unbias_lanes(acc: np.int64, n_stages: int) -> np.uint64:
+    """As :func:`_unbias_pack`, but kept as lanes ``r | g << 16 | b << 32`` (the
+    renderer's form: no pack here and spread there)."""
+    bias = n_stages * LANE_BIAS
+    r = min(max((acc & 0xFFFF) - bias, 0), 255)
+    g = min(max(((acc >> 16) & 0xFFFF) - bias, 0), 255)
+    b = min(max(((acc >> 32) & 0xFFFF) - bias, 0), 255)
+    return np.uint64(r | (g << 16) | (b << 32))
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqp1_pow2_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
+                          col: int) -> np.uint64:
+    """:func:`fetch_vqp1_pow2` returning lanes (what the renderer reads)."""
+    return _unbias_lanes(_vqp1_acc(src, k, iv, iu, row, col), 1)
 
 
 @nb.njit(inline="always", cache=True)
@@ -504,11 +526,13 @@ class VQSource:
         """True when :attr:`numba_fetch` returns uint64 lanes ``r | g << 16 | b << 32``
         (the renderer's blending form: the one-stage power-of-two paths, and two stages fused
         into one product codebook, store their codebook so, which saves spreading every
-        fetched sample)."""
-        return self._numba[0] is fetch_vq_2222 or self._numba[0] is fetch_vq_pow2
+        fetched sample; one-stage predictive power-of-two files compute lanes anyway)."""
+        return self._numba[0] in (fetch_vq_2222, fetch_vq_pow2, fetch_vqp1_pow2)
 
     @cached_property
     def _lanes_src(self) -> tuple[Any, ...]:
+        if self._numba[0] is fetch_vqp1_pow2:  # computed lanes: the data is the same
+            return self._numba[1]
         idx, cb, meta = self._numba[1]
         c = cb.astype(np.uint64)
         lanes = (c & 0xFF) | ((c & 0xFF00) << np.uint64(8)) | ((c & 0xFF0000) << np.uint64(16))
@@ -516,6 +540,8 @@ class VQSource:
 
     @property
     def numba_fetch(self) -> Any:
+        if self._numba[0] is fetch_vqp1_pow2:
+            return fetch_vqp1_pow2_lanes
         return self._numba[0]
 
     @property

@@ -89,8 +89,9 @@ class ViewPrediction:
     def numba_parts(self, slabs: list[LightSlab]) -> tuple[Any, ...]:
         """``(lanes, ent, tab, pm)`` read by :func:`pred_lanes`.
 
-        ``lanes``: every reference image packed as uint32 ``r | g << 8 | b << 16``, row-major,
-        slab by slab (half the cache footprint of 16-bit lanes; spread when read); ``tab``:
+        ``lanes``: every reference image packed as uint32 ``r | g << 8 | b << 16``, row-major
+        with one replicated row and column of padding, ``(NT + 1, NS + 1)``, slab by slab
+        (half the cache footprint of 16-bit lanes; spread when read); ``tab``:
         per slab, the quarter-pixel shifts ``(R, n_disp, NV)`` along rows then ``(R, n_disp,
         NU)`` along columns, per (reference, disparity, view), so a fetch needs no
         reference coordinates; ``pm[k] = (ent_off, NUb, NTb, NSb, log2 block_uv, log2
@@ -105,7 +106,9 @@ class ViewPrediction:
             nv, nu, nt, ns = slab.shape
             g_col, g_row = slab.disparity_signs()
             rows_t, cols_t = shift_tables(self.n_disp, self.ref_uv[k], nv, nu, g_row, g_col)
-            r = self.refs[k].astype(np.uint32)
+            # one replicated row and column of padding (see pred_at)
+            r = np.pad(self.refs[k], ((0, 0), (0, 1), (0, 1), (0, 0)), mode="edge").astype(
+                np.uint32)
             lanes = r[..., 0] | (r[..., 1] << np.uint32(8)) | (r[..., 2] << np.uint32(16))
             lanes_parts.append(lanes.reshape(-1))
             _, NUb, NTb, NSb = self.grid_shape(slab)
@@ -154,21 +157,18 @@ def pred_at(lanes: Any, tab: Any, pm: Any, k: int, r: Any, di: Any,
     rd = r * pm[kk, 13] + di
     sq_r = tab[np.uint64(pm[kk, 7] + rd * pm[kk, 9] + iv)]
     sq_c = tab[np.uint64(pm[kk, 8] + rd * pm[kk, 10] + iu)]
-    y = row * 4 - sq_r
-    x = col * 4 - sq_c
+    # clamping the position (not the four taps) is the same model: at a clamped edge the
+    # fraction is 0, and the far tap reads the replicated pad row/column with weight 0
+    y = min(max(row * 4 - sq_r, 0), 4 * (nt - 1))
+    x = min(max(col * 4 - sq_c, 0), 4 * (ns - 1))
     fy = y & 3
     fx = x & 3
-    y0 = min(max(y >> 2, 0), nt - 1)
-    y1 = min(max((y >> 2) + 1, 0), nt - 1)
-    x0 = min(max(x >> 2, 0), ns - 1)
-    x1 = min(max((x >> 2) + 1, 0), ns - 1)
-    base = pm[kk, 6] + r * nt * ns
+    w = ns + 1  # padded row stride
+    p00 = pm[kk, 6] + r * (nt + 1) * w + (y >> 2) * w + (x >> 2)
     wx1 = np.uint64(fx)
     wx0 = np.uint64(4 - fx)
-    r0 = base + y0 * ns
-    r1 = base + y1 * ns
-    top = _spread(lanes[np.uint64(r0 + x0)]) * wx0 + _spread(lanes[np.uint64(r0 + x1)]) * wx1
-    bot = _spread(lanes[np.uint64(r1 + x0)]) * wx0 + _spread(lanes[np.uint64(r1 + x1)]) * wx1
+    top = _spread(lanes[np.uint64(p00)]) * wx0 + _spread(lanes[np.uint64(p00 + 1)]) * wx1
+    bot = _spread(lanes[np.uint64(p00 + w)]) * wx0 + _spread(lanes[np.uint64(p00 + w + 1)]) * wx1
     acc = top * np.uint64(4 - fy) + bot * np.uint64(fy)
     return ((acc + np.uint64(8) * _ONES) >> np.uint64(4)) & _MASK12
 
