@@ -300,6 +300,20 @@ def test_entropy_coders_decode_identically(tmp_path: Path, entropy: str) -> None
             load_lfz(tmp_path / "bad.lfz")
 
 
+def test_ppmd_keeps_the_shortest_model_order() -> None:
+    import pyppmd
+
+    from lightslab.compression._container import PPMD_MEM, PPMD_ORDERS, _compress, _decompress
+
+    rng = np.random.default_rng(0)
+    raw = np.repeat(rng.integers(0, 40, 5000), 3).astype(np.uint8).tobytes()
+    sizes = {o: len(pyppmd.compress(raw, max_order=o, mem_size=PPMD_MEM)) for o in PPMD_ORDERS}
+    out = _compress(raw, "ppmd", 19)
+    assert len(out) == 1 + min(sizes.values())
+    assert sizes[out[0]] == min(sizes.values())
+    assert _decompress(out, "ppmd", len(raw)) == raw
+
+
 def test_target_ratio_picks_best_reaching(tmp_path: Path) -> None:
     lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32)
     cands = [FAST.with_(mode="ordered", codebook=k) for k in (8, 64)]

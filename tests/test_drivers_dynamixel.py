@@ -34,8 +34,8 @@ PAN_LIMITS = (-1.3, 1.3)
 
 
 @pytest.fixture
-def plant() -> MotionPlant:
-    return MotionPlant(time_scale=TIME_SCALE)
+def plant(request: pytest.FixtureRequest) -> MotionPlant:
+    return MotionPlant(time_scale=getattr(request, "param", TIME_SCALE))
 
 
 @pytest.fixture
@@ -175,6 +175,8 @@ def test_hardware_errors_are_typed_and_reboot_recovers(
     assert plant.position("pan") == pytest.approx(0.1, abs=3e-3)
 
 
+# real time: the move must still be under way when the fault lands, even on a loaded machine
+@pytest.mark.parametrize("plant", [1.0], indirect=True)
 def test_group_sync_read_detects_a_fault_while_settling(
     pan: DynamixelAxis, tilt: DynamixelAxis, twin: DynamixelTwin,
 ) -> None:

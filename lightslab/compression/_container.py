@@ -119,8 +119,9 @@ def _compress(raw: bytes, entropy: str, level: int) -> bytes:
     if entropy == "ppmd":
         import pyppmd
 
-        best = min((pyppmd.compress(raw, max_order=o, mem_size=PPMD_MEM), o) for o in PPMD_ORDERS)
-        return bytes([best[1]]) + best[0]
+        coded = [(pyppmd.compress(raw, max_order=o, mem_size=PPMD_MEM), o) for o in PPMD_ORDERS]
+        data, order = min(coded, key=lambda c: (len(c[0]), c[1]))  # the shortest, then lowest order
+        return bytes([order]) + data
     return gzip.compress(raw, compresslevel=min(9, max(1, level)), mtime=0)
 
 

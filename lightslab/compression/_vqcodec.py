@@ -336,7 +336,7 @@ def train_codebooks(
         if settings.rd_lambda > 0:  # the next stage trains on what rate-aware coding leaves
             ids = rd_select(resid.reshape(len(x), -1),
                             cb.reshape(cb.shape[0], -1).astype(np.float32), bits[-1],
-                            settings.rd_lambda, settings.search)
+                            settings.rd_lambda)
         recon = recon + cb[ids].astype(np.float32)
     if progress:
         progress("train", len(codebooks), len(codebooks))
@@ -346,9 +346,9 @@ def train_codebooks(
 RD_CANDIDATES = 16
 
 
-def rd_select(x: F32, codebook: F32, bits: NDArray[np.float32], lam: float,
-              search: str = "auto") -> NDArray[np.int64]:
-    """Entropy-constrained choice: among the ``RD_CANDIDATES`` nearest codewords, the one
+def rd_select(x: F32, codebook: F32, bits: NDArray[np.float32], lam: float) -> NDArray[np.int64]:
+    """Entropy-constrained choice: among the ``RD_CANDIDATES`` nearest codewords (exact
+    search), the one
     minimising ``squared error + lam * code bits`` (``lam`` in squared sample levels per
     bit, summed over the tile). The decoder is unchanged; only the index statistics (and
     so the entropy-coded file) shrink, at a controlled cost in error."""
@@ -404,7 +404,7 @@ def encode_chunk(
     for j, cb in enumerate(codebooks):
         cbf = cb.reshape(cb.shape[0], -1).astype(np.float32)
         if rd_lambda > 0 and code_bits is not None:
-            ids = rd_select(x, cbf, code_bits[j], rd_lambda, search)
+            ids = rd_select(x, cbf, code_bits[j], rd_lambda)
         else:
             ids = nearest(x, cbf, search)
         x = x - cbf[ids]

@@ -180,7 +180,9 @@ def _spread(p: Any) -> np.uint64:
         (v & np.uint64(0xFF0000)) << np.uint64(16))
 
 
-@nb.njit(inline="always", cache=True)
+# Left to LLVM to inline: the renderer has many fetch call sites, and a numba-level copy
+# at each grows its kernels' IR (render time measured the same either way).
+@nb.njit(cache=True)
 def pred_lanes(lanes: Any, ent: Any, tab: Any, pm: Any, k: int, iv: int, iu: int,
                row: int, col: int) -> np.uint64:
     """Prediction lanes ``r | g << 16 | b << 32`` of one sample (entry lookup, then
