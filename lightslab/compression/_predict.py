@@ -125,8 +125,7 @@ def build_prediction(lf: LightField, s: CompressionSettings) -> Prediction:
                for g in grids]
     view = ViewPrediction(refs, ref_uvs, entries, s.pred_block_uv, s.pred_block, s.n_disp)
     view.validate(list(lf.slabs))
-    parts = view.numba_parts(list(lf.slabs))
-    lanes, _, tab, pm = parts
+    lanes, _, tab, pm = view.numba_parts(list(lf.slabs))
     found = []
     for k in range(len(lf.slabs)):
         a = np.ascontiguousarray(np.asarray(lf.samples[k])[..., :3], dtype=np.uint8)
@@ -134,10 +133,10 @@ def build_prediction(lf: LightField, s: CompressionSettings) -> Prediction:
         cands = _candidates(nvb, nub, s.pred_block_uv, ref_uvs[k], s.n_disp)
         found.append(search_entries(a, lanes, tab, pm, k, cands))
     view = replace(view, entries=found)
-    parts = view.numba_parts(list(lf.slabs))
+    # same shapes, so the same offsets: only the entry array changes
+    ent = np.concatenate([np.ascontiguousarray(e, np.uint16).ravel() for e in found])
     residuals = []
     for k in range(len(lf.slabs)):
-        lanes, ent, tab, pm = parts
         pred = predict_slab(lanes, ent, tab, pm, k)
         a = np.asarray(lf.samples[k])[..., :3].astype(np.int16)
         residuals.append(a - pred)

@@ -120,13 +120,29 @@ def _axis_table(n: int, size: int, stride_tiles: int, stride_off: int) -> NDArra
 
 
 @nb.njit(inline="always", cache=True)
-def _unbias_pack(acc: np.int64, n_stages: int) -> np.uint32:
-    """Summed biased 16-bit lanes of ``n_stages`` stages -> clamped packed RGB."""
+def _unbias_lanes(acc: np.int64, n_stages: int) -> np.uint64:
+    """Summed biased 16-bit lanes of ``n_stages`` stages -> clamped lanes ``r | g << 16 |
+    b << 32`` (the renderer's form)."""
     bias = n_stages * LANE_BIAS
     r = min(max((acc & 0xFFFF) - bias, 0), 255)
     g = min(max(((acc >> 16) & 0xFFFF) - bias, 0), 255)
     b = min(max(((acc >> 32) & 0xFFFF) - bias, 0), 255)
-    return np.uint32(r | (g << 8) | (b << 16))
+    return np.uint64(r | (g << 16) | (b << 32))
+
+
+@nb.njit(inline="always", cache=True)
+def _lanes_to_packed(lanes: np.uint64) -> np.uint32:
+    return np.uint32(
+        (lanes & np.uint64(0xFF))
+        | ((lanes >> np.uint64(8)) & np.uint64(0xFF00))
+        | ((lanes >> np.uint64(16)) & np.uint64(0xFF0000))
+    )
+
+
+@nb.njit(inline="always", cache=True)
+def _unbias_pack(acc: np.int64, n_stages: int) -> np.uint32:
+    """As :func:`_unbias_lanes`, packed ``r | g << 8 | b << 16``."""
+    return _lanes_to_packed(_unbias_lanes(acc, n_stages))
 
 
 @nb.njit(inline="always", cache=True)
@@ -267,30 +283,10 @@ def fetch_vqp1_pow2(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, co
 
 
 @nb.njit(inline="always", cache=True)
-def _unbias_lanes(acc: np.int64, n_stages: int) -> np.uint64:
-    """As :func:`_unbias_pack`, but kept as lanes ``r | g << 16 | b << 32`` (the
-    renderer's form: no pack here and spread there)."""
-    bias = n_stages * LANE_BIAS
-    r = min(max((acc & 0xFFFF) - bias, 0), 255)
-    g = min(max(((acc >> 16) & 0xFFFF) - bias, 0), 255)
-    b = min(max(((acc >> 32) & 0xFFFF) - bias, 0), 255)
-    return np.uint64(r | (g << 16) | (b << 32))
-
-
-@nb.njit(inline="always", cache=True)
 def fetch_vqp1_pow2_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
                           col: int) -> np.uint64:
     """:func:`fetch_vqp1_pow2` returning lanes (what the renderer reads)."""
     return _unbias_lanes(_vqp1_acc(src, k, iv, iu, row, col), 1)
-
-
-@nb.njit(inline="always", cache=True)
-def _lanes_to_packed(lanes: np.uint64) -> np.uint32:
-    return np.uint32(
-        (lanes & np.uint64(0xFF))
-        | ((lanes >> np.uint64(8)) & np.uint64(0xFF00))
-        | ((lanes >> np.uint64(16)) & np.uint64(0xFF0000))
-    )
 
 
 # Both loops read through ``fetch_tagged`` (the source kind is in ``src``'s type), so they
