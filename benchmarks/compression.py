@@ -11,8 +11,11 @@ PSNR is ``10 log10(255^2 / MSE)`` over every RGB sample value (Table III), again
 decoded pixels we compressed; ratio = 3 bytes per RGB sample / compressed bytes; bits per
 pixel = 8 / ratio * 3. Peers are matched by size: each of our rows lists every peer's PSNR
 interpolated (linearly in log ratio) at the same ratio, from a quality sweep run here.
-Speeds are ratios against baselines measured in the same run: random access against raw
-packed samples through the same loop, render time from ``.lfz`` against raw samples.
+Speeds are measured for every file, as ratios against baselines from the same run: random
+access through the batch API (``VQSource.fetch_many``) against numpy fancy indexing of the
+raw arrays, the renderer's inlined fetch against raw samples through the same loop, and
+uvst render time from ``.lfz`` against raw samples. Plots: the rate-distortion curves and
+what accuracy costs in time (``compression_speed.png``).
 """
 
 from __future__ import annotations
@@ -145,7 +148,8 @@ def _ra_parallel(fetch: Any, src: Any, dims: Any, n: int, threads: int) -> Any:
 
 
 def random_access_msps(source: Any, n: int, threads: int = 1, repeats: int = 3) -> float:
-    """Random-access decode throughput, M samples/s, on ``threads`` threads."""
+    """In-kernel random-access throughput, M samples/s, on ``threads`` threads: the fetch
+    the renderer inlines, at coordinates drawn inside the loop."""
     dims = np.array([s.shape for s in source.slabs], dtype=np.int64)
     _ra_parallel(source.numba_fetch, source.numba_src, dims, 1000, threads)  # compile
     best = math.inf
@@ -157,6 +161,46 @@ def random_access_msps(source: Any, n: int, threads: int = 1, repeats: int = 3) 
             _ra_parallel(source.numba_fetch, source.numba_src, dims, n, threads)
         best = min(best, time.perf_counter() - t0)
     return n / best / 1e6
+
+
+def random_queries(lf: LightField, n: int, seed: int = 0) -> np.ndarray:
+    """(n, 5) int64 ``(k, iv, iu, row, col)``, uniform over every slab's samples."""
+    rng = np.random.default_rng(seed)
+    dims = np.array([s.shape for s in lf.slabs], dtype=np.int64)
+    sizes = dims.prod(axis=1)
+    k = rng.choice(len(dims), n, p=sizes / sizes.sum())
+    cols = [(rng.random(n) * dims[k, j]).astype(np.int64) for j in range(4)]
+    return np.stack([k, *cols], axis=1)
+
+
+def _best_msps(fn: Any, n: int, repeats: int = 3) -> float:
+    fn()  # compile / warm
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return n / best / 1e6
+
+
+def fetch_many_msps(source: Any, q: np.ndarray) -> float:
+    """Random-access decode through the public batch API, ``VQSource.fetch_many`` (all
+    cores), M samples/s; the coordinates are drawn beforehand and not timed."""
+    return _best_msps(lambda: source.fetch_many(q), len(q))
+
+
+def raw_fancy_index_msps(lf: LightField, q: np.ndarray) -> float:
+    """The baseline for :func:`fetch_many_msps`: numpy fancy indexing of the raw arrays."""
+    arrays = [np.asarray(a) for a in lf.samples]
+    groups = [(k, np.flatnonzero(q[:, 0] == k)) for k in range(len(arrays))]
+
+    def run() -> None:
+        out = np.empty((len(q), 3), np.uint8)
+        for k, sel in groups:
+            qq = q[sel]
+            out[sel] = arrays[k][qq[:, 1], qq[:, 2], qq[:, 3], qq[:, 4], :3]
+
+    return _best_msps(run, len(q))
 
 
 # -- rendering -------------------------------------------------------------------------------
@@ -375,31 +419,31 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                       file=sys.stderr, flush=True)
                 ours.append((r, path))
             rows += [r for r, _ in ours] + peers
-            # speeds: the paper-mode k=1024 file and our best-PSNR file, against raw
-            n_q = 4_000_000 if args.quick else 20_000_000
+            # speeds of every file, each against raw baselines from the same run
+            n_q = 4_000_000 if args.quick else 8_000_000
             threads = min(2, os.cpu_count() or 1)
             raw_src = RawSource.from_lightfield(lf)
+            q = random_queries(lf, n_q)
+            raw_fm = raw_fancy_index_msps(lf, q)
             raw_msps = random_access_msps(raw_src, n_q)
             raw_msps_mt = random_access_msps(raw_src, n_q, threads)
             cam = bench_camera(lf)
-            picks = {"paper k=1024": next(p for r, p in ours if r["mode"] == "paper"
-                                          and r["settings"]["codebook"] == 1024)}
-            best = max(ours, key=lambda rp: rp[0]["psnr_db"] if rp[0]["mode"] != "paper"
-                       else -1)
-            picks[f"best: {best[0]['codec']}"] = best[1]
-            pred = [rp for rp in ours if rp[0]["mode"] == "predictive"]
-            if pred:  # the smallest predictive file: the high-ratio case
-                small = max(pred, key=lambda rp: rp[0]["ratio"])
-                picks.setdefault(f"ratio: {small[0]['codec']}", small[1])
-            for what, path in picks.items():
+            for r, path in ours:
                 src = load_lfz(path)
+                fm = fetch_many_msps(src, q)
                 msps = random_access_msps(src, n_q)
                 msps_mt = random_access_msps(src, n_q, threads)
                 try:
                     ms, raw_ms = render_pair_ms(src, raw_src, cam)
                 except ImportError:  # no renderer yet
                     ms = raw_ms = math.nan
-                speed.append({"dataset": name, "file": what, "random_access_msps": msps,
+                print(f"  {r['codec']}: fetch_many {fm:.0f} M/s, render {ms:.1f} ms "
+                      f"({ms / raw_ms:.2f}x raw)", file=sys.stderr, flush=True)
+                speed.append({"dataset": name, "file": r["codec"], "mode": r["mode"],
+                              "psnr_db": r["psnr_db"], "ratio": r["ratio"],
+                              "fetch_many_msps": fm, "raw_fancy_index_msps": raw_fm,
+                              "fetch_many_vs_raw": fm / raw_fm,
+                              "random_access_msps": msps,
                               "raw_random_access_msps": raw_msps,
                               "random_access_vs_raw": msps / raw_msps,
                               "threads": threads, "random_access_msps_mt": msps_mt,
@@ -412,7 +456,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         args.json.write_text(json.dumps(result, indent=1, default=float))
     if args.plot:
         plot_rd(result, args.plot)
-        print(f"rate-distortion plot: {args.plot}", file=sys.stderr)
+        speed_plot = args.plot.with_name(args.plot.stem.replace("_rd", "") + "_speed.png")
+        plot_speed(result, speed_plot)
+        print(f"plots: {args.plot}, {speed_plot}", file=sys.stderr)
     print_tables(result)
     return result
 
@@ -454,20 +500,67 @@ def plot_rd(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def plot_speed(result: dict[str, Any], path: Path) -> None:
+    """What accuracy costs in time, per dataset: PSNR against uvst render time (as a
+    multiple of raw) and against random-access decode throughput, one marker per file."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted({x["dataset"] for x in result["speed"]})
+    if not names:
+        return
+    fig, axes = plt.subplots(2, len(names), figsize=(6 * len(names), 8.5), squeeze=False)
+    marks = {"paper": "o", "ordered": "s", "ycc": "v", "residual": "^", "predictive": "D"}
+    for j, ds in enumerate(names):
+        sp = [x for x in result["speed"] if x["dataset"] == ds and "psnr_db" in x]
+        for col, key, line, xlabel in (
+                (0, "render_vs_raw", 1.5, "uvst render time / raw render time (same run)"),
+                (1, "fetch_many_msps", 200.0, "random-access decode, M samples/s (fetch_many)")):
+            ax = axes[col, j]
+            for mode, m in marks.items():
+                pts = [(x[key], x["psnr_db"], x["ratio"]) for x in sp if x["mode"] == mode]
+                for xv, yv, ratio in pts:
+                    ax.plot(xv, yv, m, ms=7, color=f"C{list(marks).index(mode)}")
+                    ax.annotate(f"{ratio:.0f}:1", (xv, yv), fontsize=6, xytext=(3, 3),
+                                textcoords="offset points")
+                if pts:
+                    ax.plot([], [], m, color=f"C{list(marks).index(mode)}", label=mode)
+            ax.axvline(line, color="k", ls="--", lw=1,
+                       label="target: at most 1.5x" if col == 0 else "target: 200 M/s")
+            ax.set_xscale("log")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("PSNR (dB); labels: compression ratio")
+            ax.set_title(ds)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def print_tables(result: dict[str, Any]) -> None:
     def f(x: Any, fmt: str) -> str:
         return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
 
-    print("\nSpeed (same run; ratios against raw samples through the same code)")
-    print(f"{'data':7} {'file':34} {'RA M/s':>8} {'raw M/s':>8} {'RA/raw':>7} "
-          f"{'RA M/s mt':>10} {'raw mt':>7} "
-          f"{'render ms':>10} {'raw ms':>8} {'ms/raw':>7}")
+    print("\nSpeed (same run, every file; RA = random-access decode, M samples/s: "
+          "fetch_many = the batch API on all cores against numpy fancy indexing of raw "
+          "arrays; loop = the renderer's inlined fetch, 1 and 2 threads, against raw samples "
+          "through the same loop; render = uvst 512x512 against raw)")
+    print(f"{'data':7} {'file':40} {'PSNR':>6} {'ratio':>6} {'fetch_many':>10} {'raw np':>7} "
+          f"{'loop1':>6} {'loop2':>6} {'raw2':>5} {'render ms':>9} {'raw ms':>7} "
+          f"{'vs raw':>6}")
     for s in result["speed"]:
-        print(f"{s['dataset']:7} {s['file'][:34]:34} {s['random_access_msps']:8.0f} "
-              f"{s['raw_random_access_msps']:8.0f} {s['random_access_vs_raw']:7.2f} "
-              f"{s['random_access_msps_mt']:10.0f} {s['raw_random_access_msps_mt']:7.0f} "
-              f"{f(s['render_ms'], '10.1f')} {f(s['raw_render_ms'], '8.1f')} "
-              f"{f(s['render_vs_raw'], '7.2f')}")
+        print(f"{s['dataset']:7} {s['file'][:40]:40} {f(s.get('psnr_db'), '6.2f')} "
+              f"{f(s.get('ratio'), '6.1f')} {f(s.get('fetch_many_msps'), '10.0f')} "
+              f"{f(s.get('raw_fancy_index_msps'), '7.0f')} "
+              f"{s['random_access_msps']:6.0f} {s['random_access_msps_mt']:6.0f} "
+              f"{s['raw_random_access_msps_mt']:5.0f} {f(s['render_ms'], '9.1f')} "
+              f"{f(s['raw_render_ms'], '7.1f')} {f(s['render_vs_raw'], '6.2f')}"
+              f"{'' if s.get('fetch_many_msps', 0) >= 200 else '  RA<200'}"
+              f"{'' if s['render_vs_raw'] <= 1.5 else '  render>1.5x'}")
     print("\nTargets (stated on Lego; other sets for reference): best PSNR of our "
           "random-access modes at or above each ratio")
     for ds in sorted({r["dataset"] for r in result["rows"]}):

@@ -29,7 +29,8 @@ from lightslab.compression import (
     psnr,
     read_lfz,
 )
-from lightslab.lightfield import LightField, LightSlab, Quad, VQSource, unpack_rgb
+from lightslab.lightfield import GeometryError, LightField, LightSlab, Quad, VQSource, unpack_rgb
+from lightslab.lightfield._vq import LANE_BIAS, MAX_STAGES, VQStage, _unbias_lanes
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -130,7 +131,8 @@ def test_round_trip_and_random_access(tmp_path: Path, mode: str) -> None:
     ("residual", (2, 1, 3, 2), None, "fetch_vq_multi"),  # tables, two stages
     ("paper", (2, 2, 2, 2), 1.0, "fetch_vq"),            # sheared tiles
     ("residual", (2, 2, 2, 2), 1.0, "fetch_vq_multi"),   # sheared, two stages
-    ("ordered", (1, 1, 2, 2), None, "fetch_vq_pow2"),    # shifts and masks
+    ("ordered", (1, 2, 2, 2), None, "fetch_vq_pow2"),    # shifts and masks
+    ("ordered", (1, 1, 2, 2), None, "fetch_vq_1122"),    # the paper's 2D tiles
     ("residual", (1, 2, 4, 2), None, "fetch_vq2_pow2"),
     ("paper", (2, 2, 2, 2), None, "fetch_vq_2222"),      # the paper's tiles
     ("residual", (2, 2, 2, 2), None, "fetch_vq_2222"),     # fused product codebook
@@ -423,3 +425,35 @@ def test_dask_local_cluster_byte_identical(tmp_path: Path) -> None:
                       dashboard_address=":0") as cluster, Client(cluster) as client:
         compress_lightfield(lf, tmp_path / "dask.lfz", s, scheduler=client)
     assert (tmp_path / "local.lfz").read_bytes() == (tmp_path / "dask.lfz").read_bytes()
+
+
+@nb.njit  # no disk cache: it inlines the clamp, whose edits a cached copy would miss
+def _unbias_many(acc: Any, n_stages: int) -> Any:
+    out = np.empty(acc.size, np.uint64)
+    for i in range(acc.size):
+        out[i] = _unbias_lanes(acc[i], n_stages)
+    return out
+
+
+@pytest.mark.parametrize("n_stages", [1, 2, 3, MAX_STAGES])
+def test_lane_clamp_is_exact_over_its_whole_range(n_stages: int) -> None:
+    """The branch-free clamp equals ``min(max(lane - bias, 0), 255)`` per lane, for every
+    lane sum ``n_stages`` stages plus a prediction can reach, with unlike neighbours (a
+    carry or borrow between lanes would show)."""
+    top = n_stages * (2 * LANE_BIAS - 1) + 255
+    v = np.arange(top + 1, dtype=np.int64)
+    rng = np.random.default_rng(n_stages)
+    lanes = np.stack([v, rng.permutation(v), v[::-1]], axis=1)
+    acc = lanes[:, 0] | (lanes[:, 1] << 16) | (lanes[:, 2] << 32)
+    want = np.clip(lanes - n_stages * LANE_BIAS, 0, 255).astype(np.uint64)
+    got = _unbias_many(acc, n_stages)
+    np.testing.assert_array_equal(got & 0xFFFF, want[:, 0])
+    np.testing.assert_array_equal((got >> np.uint64(16)) & np.uint64(0xFFFF), want[:, 1])
+    np.testing.assert_array_equal(got >> np.uint64(32), want[:, 2])
+
+
+def test_too_many_stages_refused() -> None:
+    slab = make_slab(2, 2, 2, 2)
+    stage = VQStage((2, 2, 2, 2), np.zeros((1, 16, 3), np.int16), [np.zeros((1, 1, 1, 1), np.uint16)])
+    with pytest.raises(GeometryError, match="stages"):
+        VQSource([slab], [stage] * (MAX_STAGES + 1))

@@ -30,7 +30,8 @@ Numba layout (``numba_src``)
 * the paper's unsheared 2x2x2x2 tiles, one or two stages: :func:`fetch_vq_2222` /
   :func:`fetch_vq2_2222` with constant shifts and masks (the renderer's hot path); two
   small stages are fused at load into one product codebook (``K1 * K2`` clamped, packed
-  sums; index ``i1 * K2 + i2`` as uint32), read by :func:`fetch_vq_2222`;
+  sums; index ``i1 * K2 + i2`` as uint32), read by :func:`fetch_vq_2222`; the paper's 2D
+  tiles (1x1x2x2, one stage) likewise by :func:`fetch_vq_1122`;
 * one stage, unsheared tiles of power-of-two sizes: ``(idx, cb, meta)`` and
   :func:`fetch_vq_pow2`: shifts and masks give the tile and the offset, then two loads;
 * two stages likewise: :func:`fetch_vq2_pow2`;
@@ -68,6 +69,7 @@ _NUMBA_DEPS = ("lightslab.lightfield._vqpred",)
 Tile = tuple[int, int, int, int]
 LANE_BIAS = 1024
 MAX_TILE_SAMPLES = 65535
+MAX_STAGES = 8  # keeps summed lanes below 0x8000 + bias (see _unbias_lanes)
 # Two-stage 2x2x2x2 sources whose K1 * K2 * 16 codeword samples fit this (4 bytes each:
 # 16 MiB) are read through one product codebook (see VQSource._product_2222).
 PRODUCT_CODEBOOK_MAX = 1 << 22
@@ -119,15 +121,24 @@ def _axis_table(n: int, size: int, stride_tiles: int, stride_off: int) -> NDArra
     return ((i // size) * stride_tiles << 16) | ((i % size) * stride_off)
 
 
+_LANES = np.uint64(1 | (1 << 16) | (1 << 32))
+
+
 @nb.njit(inline="always", cache=True)
 def _unbias_lanes(acc: np.int64, n_stages: int) -> np.uint64:
     """Summed biased 16-bit lanes of ``n_stages`` stages -> clamped lanes ``r | g << 16 |
-    b << 32`` (the renderer's form)."""
-    bias = n_stages * LANE_BIAS
-    r = min(max((acc & 0xFFFF) - bias, 0), 255)
-    g = min(max(((acc >> 16) & 0xFFFF) - bias, 0), 255)
-    b = min(max(((acc >> 32) & 0xFFFF) - bias, 0), 255)
-    return np.uint64(r | (g << 16) | (b << 32))
+    b << 32`` (the renderer's form): ``min(max(lane - n_stages * LANE_BIAS, 0), 255)``.
+
+    Branch-free SWAR on all three lanes at once, carry-free while every lane stays below
+    ``0x8000 + bias`` (``n_stages <= MAX_STAGES``): fewer instructions per fetch lets more
+    random loads overlap, which is what random access and rendering wait on.
+    """
+    a = np.uint64(acc)
+    t = a + np.uint64(0x8000 - n_stages * LANE_BIAS) * _LANES  # bit 15 set: lane >= bias
+    keep = ((t >> np.uint64(15)) & _LANES) * np.uint64(0xFFFF)
+    v = t & keep & (np.uint64(0x7FFF) * _LANES)  # lane - bias, or 0 where negative
+    over = (((v + np.uint64(0x7F00) * _LANES) >> np.uint64(15)) & _LANES) * np.uint64(0xFFFF)
+    return (v | over) & (np.uint64(0xFF) * _LANES)
 
 
 @nb.njit(inline="always", cache=True)
@@ -175,6 +186,16 @@ def fetch_vq_2222(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col:
     off = ((iv & 1) << 3) | ((iu & 1) << 2) | ((row & 1) << 1) | (col & 1)
     # unsigned subscripts: no negative-index wraparound test on the hot path
     return cb[np.uint64((np.int64(idx[np.uint64(tile)]) << 4) | off)]
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vq_1122(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    """One-stage VQ on the paper's unsheared 2D tiles (2 x 2 st pixels): constant shifts,
+    two loads. ``meta[k]`` as :func:`fetch_vq_2222`'s, strides of iv, iu and row >> 1."""
+    idx, cb, meta = src
+    tile = meta[k, 0] + iv * meta[k, 1] + iu * meta[k, 2] + (row >> 1) * meta[k, 3] + (col >> 1)
+    off = ((row & 1) << 1) | (col & 1)
+    return cb[np.uint64((np.int64(idx[np.uint64(tile)]) << 2) | off)]
 
 
 @nb.njit(inline="always", cache=True)
@@ -344,8 +365,9 @@ class VQSource:
     prediction: ViewPrediction | None = None
 
     def __post_init__(self) -> None:
-        if not self.stages:
-            raise GeometryError("a VQ light field needs at least one stage")
+        if not 1 <= len(self.stages) <= MAX_STAGES:
+            raise GeometryError(f"a VQ light field needs 1..{MAX_STAGES} stages, got "
+                                f"{len(self.stages)}")
         if self.prediction is not None:
             self.prediction.validate(self.slabs)
         for j, st in enumerate(self.stages):
@@ -451,6 +473,12 @@ class VQSource:
             if K1 * K2 * 16 <= PRODUCT_CODEBOOK_MAX:
                 return self._product_2222(m4)
             return fetch_vq2_2222, (idx, cb.astype(np.int64), m4)
+        if single and self._pow2_unsheared and self.stages[0].tile == (1, 1, 2, 2):
+            m4 = np.zeros((n_slabs, 4), dtype=np.int64)
+            for k, slab in enumerate(self.slabs):
+                g = tiled_grid_shape(slab.shape, (1, 1, 2, 2), *self.shifts(0, k))
+                m4[k] = (meta[k, 0], g[1] * g[2] * g[3], g[2] * g[3], g[3])
+            return fetch_vq_1122, (idx, cb.astype(np.uint32), m4)
         if single and self._pow2_unsheared:
             st = self.stages[0]
             logs = [int(t).bit_length() - 1 for t in st.tile]
@@ -523,7 +551,7 @@ class VQSource:
         (the renderer's blending form: the one-stage power-of-two paths, and two stages fused
         into one product codebook, store their codebook so, which saves spreading every
         fetched sample; one-stage predictive power-of-two files compute lanes anyway)."""
-        return self._numba[0] in (fetch_vq_2222, fetch_vq_pow2, fetch_vqp1_pow2)
+        return self._numba[0] in (fetch_vq_2222, fetch_vq_1122, fetch_vq_pow2, fetch_vqp1_pow2)
 
     @cached_property
     def _lanes_src(self) -> tuple[Any, ...]:
