@@ -457,3 +457,26 @@ def test_too_many_stages_refused() -> None:
     stage = VQStage((2, 2, 2, 2), np.zeros((1, 16, 3), np.int16), [np.zeros((1, 1, 1, 1), np.uint16)])
     with pytest.raises(GeometryError, match="stages"):
         VQSource([slab], [stage] * (MAX_STAGES + 1))
+
+
+@pytest.mark.parametrize("tile", [(2, 2, 2, 2), (1, 1, 2, 2), (1, 2, 2, 2)])
+def test_fetch_many_refuses_samples_outside_the_slab(tmp_path: Path, tile: Any) -> None:
+    lf = synthetic_lf(nv=3, nu=5, nt=13, ns=11, n_slabs=2)
+    src = load_lfz(compress_lightfield(lf, tmp_path / "t.lfz", FAST.with_(tile=tile)).path)
+    good = np.array([[0, 2, 4, 12, 10], [1, 0, 0, 0, 0]])
+    np.testing.assert_array_equal(src.fetch_many(good), src.fetch_many(good[::-1])[::-1])
+    q = np.stack([rng_q := np.random.default_rng(1).integers(0, 2, 5000)] + [
+        np.random.default_rng(j).integers(0, n, 5000) for j, n in enumerate((3, 5, 13, 11))], 1)
+    want = unpack_rgb(src.fetch_many(q))
+    dec = [src.decode_slab(k) for k in range(2)]
+    np.testing.assert_array_equal(want, np.stack([dec[k][v, u, r, c] for k, v, u, r, c in q]))
+    np.testing.assert_array_equal(src.fetch_many(q, check=False), src.fetch_many(q))
+    assert rng_q.any() and not rng_q.all()
+    for bad in ([2, 0, 0, 0, 0], [0, 3, 0, 0, 0], [0, 0, 5, 0, 0], [0, 0, 0, 13, 0],
+                [0, 0, 0, 0, 11], [0, -1, 0, 0, 0], [-1, 0, 0, 0, 0]):
+        with pytest.raises(IndexError, match="outside its slab"):
+            src.fetch_many(np.array([[0, 0, 0, 0, 0], bad]))
+    with pytest.raises(IndexError, match=r"\(N, 5\)"):
+        src.fetch_many(np.zeros((4, 4), np.int64))
+    with pytest.raises(IndexError, match=r"\(N, 5\)"):
+        src.fetch_many(np.zeros((4, 5), np.float64))
