@@ -375,21 +375,24 @@ def _fetch_many(src: Any, kvurc: Any) -> Any:
 @nb.njit(parallel=True, cache=True)
 def _fetch_many_two_loads(is_2d: bool, check: bool, idx: Any, cb: Any, m4: Any, kvurc: Any,
                           dims: Any, bad: Any) -> Any:
-    """:func:`fetch_vq_2222` / :func:`fetch_vq_1122` over many samples, in chunks of three
-    tight passes (addresses, index gather, codeword gather): short loop bodies keep more
-    random loads in flight than one fused loop does. Equal slab shapes only (``dims[0]``):
-    the first pass also tests the bounds (sign bits), and a chunk with a sample outside is
-    left unfetched and reported in ``bad[0]``."""
+    """:func:`fetch_vq_2222` / :func:`fetch_vq_1122` over many samples of slabs of one shape
+    (``dims[0]``; their index arrays then differ only by an offset), in chunks of three
+    tight passes: addresses (with the bounds test, sign bits of ``x`` and ``n - 1 - x``),
+    index gather, codeword gather. Short loop bodies keep more random loads in flight than
+    one fused loop does. A chunk with a sample outside is left unfetched and reported in
+    ``bad[0]``."""
     n = kvurc.shape[0]
-    out = np.zeros(n, dtype=np.uint32)
+    out = np.empty(n, dtype=np.uint32)  # a bad chunk raises: its slots are never read
     sh = np.uint64(2) if is_2d else np.uint64(4)
+    low = (np.uint64(1) << sh) - np.uint64(1)
     nsl1 = dims.shape[0] - 1
     nv1, nu1, nt1, ns1 = dims[0, 0] - 1, dims[0, 1] - 1, dims[0, 2] - 1, dims[0, 3] - 1
+    o0, s1, s2, s3 = m4[0, 0], m4[0, 1], m4[0, 2], m4[0, 3]
+    sk = m4[1, 0] - o0 if m4.shape[0] > 1 else 0
     for ch in nb.prange((n + _CHUNK - 1) // _CHUNK):
         lo = ch * _CHUNK
         m = min(n, lo + _CHUNK) - lo
-        tile = np.empty(_CHUNK, np.uint64)
-        off = np.empty(_CHUNK, np.uint64)
+        addr = np.empty(_CHUNK, np.uint64)
         flag = np.int64(0)
         for j in range(m):
             i = lo + j
@@ -398,21 +401,19 @@ def _fetch_many_two_loads(is_2d: bool, check: bool, idx: Any, cb: Any, m4: Any, 
                 flag |= (k | (nsl1 - k) | iv | (nv1 - iv) | iu | (nu1 - iu) | r | (nt1 - r) | c
                          | (ns1 - c))
             if is_2d:
-                t = m4[k, 0] + iv * m4[k, 1] + iu * m4[k, 2] + (r >> 1) * m4[k, 3] + (c >> 1)
+                t = o0 + k * sk + iv * s1 + iu * s2 + (r >> 1) * s3 + (c >> 1)
                 o = ((r & 1) << 1) | (c & 1)
             else:
-                t = (m4[k, 0] + (iv >> 1) * m4[k, 1] + (iu >> 1) * m4[k, 2] + (r >> 1) * m4[k, 3]
-                     + (c >> 1))
+                t = o0 + k * sk + (iv >> 1) * s1 + (iu >> 1) * s2 + (r >> 1) * s3 + (c >> 1)
                 o = ((iv & 1) << 3) | ((iu & 1) << 2) | ((r & 1) << 1) | (c & 1)
-            tile[j] = np.uint64(t)
-            off[j] = np.uint64(o)
+            addr[j] = (np.uint64(t) << sh) | np.uint64(o)
         if flag < 0:
             bad[0] = lo
             continue
         for j in range(m):
-            tile[j] = (np.uint64(idx[tile[j]]) << sh) | off[j]
+            addr[j] = (np.uint64(idx[addr[j] >> sh]) << sh) | (addr[j] & low)
         for j in range(m):
-            out[lo + j] = cb[tile[j]]
+            out[lo + j] = cb[addr[j]]
     return out
 
 
@@ -429,12 +430,12 @@ def fetch_many(fetch: Any, src: Any, kvurc: Any, dims: Any, check: bool = True) 
     q = np.ascontiguousarray(q, np.int64)
     dims = np.ascontiguousarray(dims, np.int64)
     uniform = bool((dims == dims[:1]).all())
-    if (uniform or not check) and (fetch is fetch_vq_2222 or fetch is fetch_vq_1122):
+    if uniform and (fetch is fetch_vq_2222 or fetch is fetch_vq_1122):
         bad = np.full(1, -1, np.int64)
         out = _fetch_many_two_loads(fetch is fetch_vq_1122, check, *src, q, dims, bad)
         i = -1 if bad[0] < 0 else _first_outside(q[bad[0]:bad[0] + _CHUNK], dims) + int(bad[0])
     else:
-        i = _first_outside(q, dims) if len(q) and check else -1
+        i = _first_outside(q, dims) if len(q) and check else -1  # uneven slabs: a pass
         out = None if i >= 0 else _fetch_many(tagged_src(_Packed(fetch, tuple(src))), q)
     if i >= 0:
         raise IndexError(f"sample row {i}, (k, iv, iu, row, col) = {tuple(q[i].tolist())}, lies "
