@@ -324,7 +324,7 @@ def _decode_slab(src: Any, k: int, nv: int, nu: int, nt: int, ns: int) -> Any:
     return out
 
 
-_CHUNK = 512
+_CHUNK = 2048
 
 
 @nb.njit(parallel=True, cache=True)
