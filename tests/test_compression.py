@@ -472,6 +472,10 @@ def test_fetch_many_refuses_samples_outside_the_slab(tmp_path: Path, tile: Any) 
     np.testing.assert_array_equal(want, np.stack([dec[k][v, u, r, c] for k, v, u, r, c in q]))
     np.testing.assert_array_equal(src.fetch_many(q, check=False), src.fetch_many(q))
     assert rng_q.any() and not rng_q.all()
+    far = q.copy()
+    far[4500, 3] = 13  # one row past the end, deep in a later chunk
+    with pytest.raises(IndexError, match="sample row 4500,"):
+        src.fetch_many(far)
     for bad in ([2, 0, 0, 0, 0], [0, 3, 0, 0, 0], [0, 0, 5, 0, 0], [0, 0, 0, 13, 0],
                 [0, 0, 0, 0, 11], [0, -1, 0, 0, 0], [-1, 0, 0, 0, 0]):
         with pytest.raises(IndexError, match="outside its slab"):
