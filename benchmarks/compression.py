@@ -491,12 +491,22 @@ def plot_rd(result: dict[str, Any], path: Path) -> None:
                 ax.plot(*zip(*pts, strict=True), marker, ms=7, label=f"lightslab {mode}")
         if ds == "lego":  # the issue states its targets on Lego Knights
             ax.plot([100, 40], [31, 35], "k*", ms=12, label="targets (>= ratio, >= dB)")
-        ax.set_xscale("log")
-        ax.set_xlabel("compression ratio (raw RGB bytes / file bytes)")
-        ax.set_ylabel("PSNR (dB)")
-        ax.set_title(ds)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        _style(ax, "compression ratio (raw RGB bytes / file bytes)", "PSNR (dB)", ds)
+    _save(fig, path)
+
+
+def _style(ax: Any, xlabel: str, ylabel: str, title: str) -> None:
+    ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+def _save(fig: Any, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -532,16 +542,8 @@ def plot_speed(result: dict[str, Any], path: Path) -> None:
                     ax.plot([], [], m, color=f"C{list(marks).index(mode)}", label=mode)
             ax.axvline(line, color="k", ls="--", lw=1,
                        label="target: at most 1.5x" if col == 0 else "target: 200 M/s")
-            ax.set_xscale("log")
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel("PSNR (dB); labels: compression ratio")
-            ax.set_title(ds)
-            ax.grid(True, which="both", alpha=0.3)
-            ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+            _style(ax, xlabel, "PSNR (dB); labels: compression ratio", ds)
+    _save(fig, path)
 
 
 def print_tables(result: dict[str, Any]) -> None:
