@@ -496,7 +496,13 @@ def plot_rd(result: dict[str, Any], path: Path) -> None:
 
 
 def _style(ax: Any, xlabel: str, ylabel: str, title: str) -> None:
+    from matplotlib.ticker import FuncFormatter
+
     ax.set_xscale("log")
+    plain = FuncFormatter(lambda v, _: f"{v:g}")  # 2, 3, 40, 200: not 2 x 10^0
+    ax.xaxis.set_major_formatter(plain)
+    ax.xaxis.set_minor_formatter(plain)
+    ax.tick_params(axis="x", which="minor", labelsize=6)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
