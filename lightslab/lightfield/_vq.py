@@ -432,7 +432,8 @@ def fetch_many(fetch: Any, src: Any, kvurc: Any, dims: Any, check: bool = True) 
     uniform = bool((dims == dims[:1]).all())
     if uniform and (fetch is fetch_vq_2222 or fetch is fetch_vq_1122):
         bad = np.full(1, -1, np.int64)
-        out = _fetch_many_two_loads(fetch is fetch_vq_1122, check, *src, q, dims, bad)
+        idx, cb, m4 = src
+        out = _fetch_many_two_loads(fetch is fetch_vq_1122, check, idx, cb, m4, q, dims, bad)
         i = -1 if bad[0] < 0 else _first_outside(q[bad[0]:bad[0] + _CHUNK], dims) + int(bad[0])
     else:
         i = _first_outside(q, dims) if len(q) and check else -1  # uneven slabs: a pass
