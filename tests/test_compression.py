@@ -484,3 +484,18 @@ def test_fetch_many_refuses_samples_outside_the_slab(tmp_path: Path, tile: Any) 
         src.fetch_many(np.zeros((4, 4), np.int64))
     with pytest.raises(IndexError, match=r"\(N, 5\)"):
         src.fetch_many(np.zeros((4, 5), np.float64))
+
+
+@pytest.mark.parametrize("tile", [(2, 2, 2, 2), (1, 1, 2, 2)])
+def test_fetch_many_power_of_two_strides_equal_decode(tmp_path: Path, tile: Any) -> None:
+    """Power-of-two grids take the shift path of the batch fetch: same samples as decoding."""
+    lf = synthetic_lf(nv=4, nu=4, nt=16, ns=32, n_slabs=2)
+    src = load_lfz(compress_lightfield(lf, tmp_path / "t.lfz", FAST.with_(tile=tile)).path)
+    rng = np.random.default_rng(3)
+    q = np.stack([rng.integers(0, n, 4000) for n in (2, 4, 4, 16, 32)], axis=1)
+    dec = [src.decode_slab(k) for k in range(2)]
+    np.testing.assert_array_equal(unpack_rgb(src.fetch_many(q)),
+                                  np.stack([dec[k][v, u, r, c] for k, v, u, r, c in q]))
+    q[1234, 4] = 32
+    with pytest.raises(IndexError, match="sample row 1234,"):
+        src.fetch_many(q)

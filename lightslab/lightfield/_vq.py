@@ -373,22 +373,28 @@ def _fetch_many(src: Any, kvurc: Any) -> Any:
 
 
 @nb.njit(parallel=True, cache=True)
-def _fetch_many_two_loads(is_2d: bool, check: bool, idx: Any, cb: Any, m4: Any, kvurc: Any,
+def _fetch_many_two_loads(two_d: Any, logs: Any, idx: Any, cb: Any, m4: Any, kvurc: Any,
                           dims: Any, bad: Any) -> Any:
-    """:func:`fetch_vq_2222` / :func:`fetch_vq_1122` over many samples of slabs of one shape
-    (``dims[0]``; their index arrays then differ only by an offset), in chunks of three
-    tight passes: addresses (with the bounds test, sign bits of ``x`` and ``n - 1 - x``),
-    index gather, codeword gather. Short loop bodies keep more random loads in flight than
-    one fused loop does. A chunk with a sample outside is left unfetched and reported in
-    ``bad[0]``."""
+    """:func:`fetch_vq_2222` (``two_d`` None) / :func:`fetch_vq_1122` over many samples of
+    slabs of one shape (``dims[0]``; their index arrays then differ only by an offset), in
+    chunks of three tight passes: addresses with the bounds test (sign bits of ``x`` and
+    ``n - 1 - x``), index gather, codeword gather. Short loop bodies keep more random loads
+    in flight than one fused loop does. ``logs``: log2 of the strides (slab, iv, iu, row)
+    when all are powers of two, else None (multiplies). ``two_d`` and ``logs`` are None or
+    not by type, so numba prunes the untaken branches at compile time: a flag tested in
+    the loop costs about 15 %. A chunk with a sample outside is left unfetched and
+    reported in ``bad[0]``."""
     n = kvurc.shape[0]
     out = np.empty(n, dtype=np.uint32)  # a bad chunk raises: its slots are never read
-    sh = np.uint64(2) if is_2d else np.uint64(4)
+    sh = np.uint64(4) if two_d is None else np.uint64(2)
     low = (np.uint64(1) << sh) - np.uint64(1)
     nsl1 = dims.shape[0] - 1
     nv1, nu1, nt1, ns1 = dims[0, 0] - 1, dims[0, 1] - 1, dims[0, 2] - 1, dims[0, 3] - 1
     o0, s1, s2, s3 = m4[0, 0], m4[0, 1], m4[0, 2], m4[0, 3]
-    sk = m4[1, 0] - o0 if m4.shape[0] > 1 else 0
+    sk = m4[1, 0] - o0 if m4.shape[0] > 1 else 1
+    lk = l1 = l2 = l3 = 0
+    if logs is not None:
+        lk, l1, l2, l3 = logs[0], logs[1], logs[2], logs[3]
     for ch in nb.prange((n + _CHUNK - 1) // _CHUNK):
         lo = ch * _CHUNK
         m = min(n, lo + _CHUNK) - lo
@@ -397,15 +403,18 @@ def _fetch_many_two_loads(is_2d: bool, check: bool, idx: Any, cb: Any, m4: Any, 
         for j in range(m):
             i = lo + j
             k, iv, iu, r, c = kvurc[i, 0], kvurc[i, 1], kvurc[i, 2], kvurc[i, 3], kvurc[i, 4]
-            if check:
-                flag |= (k | (nsl1 - k) | iv | (nv1 - iv) | iu | (nu1 - iu) | r | (nt1 - r) | c
-                         | (ns1 - c))
-            if is_2d:
-                t = o0 + k * sk + iv * s1 + iu * s2 + (r >> 1) * s3 + (c >> 1)
-                o = ((r & 1) << 1) | (c & 1)
-            else:
-                t = o0 + k * sk + (iv >> 1) * s1 + (iu >> 1) * s2 + (r >> 1) * s3 + (c >> 1)
+            flag |= (k | (nsl1 - k) | iv | (nv1 - iv) | iu | (nu1 - iu) | r | (nt1 - r) | c
+                     | (ns1 - c))
+            if two_d is None:
+                a_v, a_u = iv >> 1, iu >> 1
                 o = ((iv & 1) << 3) | ((iu & 1) << 2) | ((r & 1) << 1) | (c & 1)
+            else:
+                a_v, a_u = iv, iu
+                o = ((r & 1) << 1) | (c & 1)
+            if logs is None:
+                t = o0 + k * sk + a_v * s1 + a_u * s2 + (r >> 1) * s3 + (c >> 1)
+            else:
+                t = o0 + (k << lk) + (a_v << l1) + (a_u << l2) + ((r >> 1) << l3) + (c >> 1)
             addr[j] = (np.uint64(t) << sh) | np.uint64(o)
         if flag < 0:
             bad[0] = lo
@@ -417,12 +426,19 @@ def _fetch_many_two_loads(is_2d: bool, check: bool, idx: Any, cb: Any, m4: Any, 
     return out
 
 
+def _pow2_logs(m4: NDArray[np.int64]) -> NDArray[np.int64] | None:
+    strides = [int(m4[1, 0] - m4[0, 0]) if len(m4) > 1 else 1, *map(int, m4[0, 1:4])]
+    if all(v > 0 and v & (v - 1) == 0 for v in strides):
+        return np.array([v.bit_length() - 1 for v in strides], np.int64)
+    return None
+
+
 def fetch_many(fetch: Any, src: Any, kvurc: Any, dims: Any, check: bool = True) -> Any:
     """Fetch samples at ``kvurc`` (N, 5) ``(k, iv, iu, row, col)`` -> (N,) packed uint32,
     with a packed-RGB ``fetch`` and its ``src``; ``dims`` (n_slabs, 4) the slab shapes.
     Raises IndexError (naming one offending row) if any sample lies outside its slab;
-    ``check=False`` skips that test (about 15 % faster) for coordinates known to be inside:
-    outside ones then read arbitrary memory."""
+    ``check=False`` skips that test for coordinates known to be inside (outside ones then
+    read arbitrary memory); the paper's layouts always test, at little cost."""
     q = np.asarray(kvurc)
     if q.ndim != 2 or q.shape[1] != 5 or not np.issubdtype(q.dtype, np.integer):
         raise IndexError(f"samples must be an (N, 5) integer array (k, iv, iu, row, col), "
@@ -431,9 +447,11 @@ def fetch_many(fetch: Any, src: Any, kvurc: Any, dims: Any, check: bool = True) 
     dims = np.ascontiguousarray(dims, np.int64)
     uniform = bool((dims == dims[:1]).all())
     if uniform and (fetch is fetch_vq_2222 or fetch is fetch_vq_1122):
+        # bounds always tested here: it costs little next to the two gathers
         bad = np.full(1, -1, np.int64)
         idx, cb, m4 = src
-        out = _fetch_many_two_loads(fetch is fetch_vq_1122, check, idx, cb, m4, q, dims, bad)
+        two_d = np.zeros(0, np.int64) if fetch is fetch_vq_1122 else None
+        out = _fetch_many_two_loads(two_d, _pow2_logs(m4), idx, cb, m4, q, dims, bad)
         i = -1 if bad[0] < 0 else _first_outside(q[bad[0]:bad[0] + _CHUNK], dims) + int(bad[0])
     else:
         i = _first_outside(q, dims) if len(q) and check else -1  # uneven slabs: a pass
