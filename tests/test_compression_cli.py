@@ -22,6 +22,7 @@ def test_cli_round_trip(tmp_path: Path) -> None:
                             "--niter", "3"])
     assert r.exit_code == 0, r.output
     assert "ratio" in r.output and "PSNR" in r.output and "train" in r.output
+    assert "render several times slower" not in r.output  # said of predictive files only
     src = load_lfz(tmp_path / "x.lfz")
     assert src.stages[0].n_codewords == 32
     r = runner.invoke(app, ["decompress", str(tmp_path / "x.lfz"), "--out",
@@ -41,6 +42,7 @@ def test_cli_predictive_ppmd(tmp_path: Path) -> None:
         "--pred-block", "8", "--entropy", "ppmd", "--rd-lambda", "100", "--niter", "3"])
     assert r.exit_code == 0, r.output
     assert "predict" in r.output and "mode predictive" in r.output
+    assert "render several times slower" in r.output  # the speed trade-off is said
     src = load_lfz(tmp_path / "p.lfz")
     assert src.prediction is not None and src.prediction.block_st == 8
     assert len(src.prediction.refs[0]) == 5  # one per 2 x 2 views, plus the flat one

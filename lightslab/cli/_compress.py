@@ -132,6 +132,11 @@ def register(app: typer.Typer) -> None:
             pred_s = f", predict {t['predict']:.1f} s" if t.get("predict") else ""
             print(f"times: load {load_s:.1f} s{pred_s}, train {t['train']:.1f} s, encode "
                   f"{t['encode']:.1f} s, write {t['write']:.1f} s")
+            if res.settings.mode == "predictive":
+                print("note: predictive files buy rate with fetch time (each sample also reads "
+                      "a reference view bilinearly), so they render several times slower than "
+                      "paper or ordered files; benchmarks/compression.py measures both. For "
+                      "the fastest viewing, compress with --mode ordered.")
 
     @app.command()
     def decompress(
