@@ -62,6 +62,7 @@ from ._lightfield import LightField
 from ._quad import GeometryError
 from ._slab import LightSlab
 from ._source import fetch_tagged, tagged_src, unpack_rgb
+from ._vqpred import _ONES as _LANES  # 1 in each of the three 16-bit lanes
 from ._vqpred import ViewPrediction, pred_lanes
 
 _NUMBA_DEPS = ("lightslab.lightfield._vqpred",)
@@ -119,9 +120,6 @@ def tiled_grid_shape(
 def _axis_table(n: int, size: int, stride_tiles: int, stride_off: int) -> NDArray[np.int64]:
     i = np.arange(n, dtype=np.int64)
     return ((i // size) * stride_tiles << 16) | ((i % size) * stride_off)
-
-
-_LANES = np.uint64(1 | (1 << 16) | (1 << 32))
 
 
 @nb.njit(inline="always", cache=True)
@@ -583,11 +581,10 @@ class VQSource:
             and all(st.tile == (2, 2, 2, 2) for st in self.stages)
         ):
             m4 = np.zeros((n_slabs, 6), dtype=np.int64)
-            for k, slab in enumerate(self.slabs):
-                g = tiled_grid_shape(slab.shape, (2, 2, 2, 2), *self.shifts(0, k))
-                m4[k, :4] = (meta[k, 0], g[1] * g[2] * g[3], g[2] * g[3], g[3])
-                if not single:
-                    m4[k, 4:] = (meta[n_slabs + k, 0], meta[n_slabs + k, 7])
+            m4[:, :4] = self._tile_strides(meta, (2, 2, 2, 2))
+            if not single:  # stage 2's index and codebook offsets
+                m4[:, 4] = meta[n_slabs:2 * n_slabs, 0]
+                m4[:, 5] = meta[n_slabs:2 * n_slabs, 7]
             if single:
                 return fetch_vq_2222, (idx, cb.astype(np.uint32), m4)
             K1, K2 = (st.n_codewords for st in self.stages)
@@ -595,11 +592,7 @@ class VQSource:
                 return self._product_2222(m4)
             return fetch_vq2_2222, (idx, cb.astype(np.int64), m4)
         if single and self._pow2_unsheared and self.stages[0].tile == (1, 1, 2, 2):
-            m4 = np.zeros((n_slabs, 4), dtype=np.int64)
-            for k, slab in enumerate(self.slabs):
-                g = tiled_grid_shape(slab.shape, (1, 1, 2, 2), *self.shifts(0, k))
-                m4[k] = (meta[k, 0], g[1] * g[2] * g[3], g[2] * g[3], g[3])
-            return fetch_vq_1122, (idx, cb.astype(np.uint32), m4)
+            return fetch_vq_1122, (idx, cb.astype(np.uint32), self._tile_strides(meta, (1, 1, 2, 2)))
         if single and self._pow2_unsheared:
             st = self.stages[0]
             logs = [int(t).bit_length() - 1 for t in st.tile]
@@ -613,6 +606,15 @@ class VQSource:
         if single:
             return fetch_vq, (idx, cb.astype(np.uint32), tab, meta)
         return fetch_vq_multi, (idx, cb.astype(np.int64), tab, meta, np.array([n_slabs], np.int64))
+
+    def _tile_strides(self, meta: NDArray[np.int64], tile: Tile) -> NDArray[np.int64]:
+        """Per slab ``(idx_offset, tile stride of iv, of iu, of row)`` of stage 1 (the
+        constant-shift fetches' metadata; column stride 1)."""
+        m4 = np.zeros((len(self.slabs), 4), dtype=np.int64)
+        for k, slab in enumerate(self.slabs):
+            g = tiled_grid_shape(slab.shape, tile, *self.shifts(0, k))
+            m4[k] = (meta[k, 0], g[1] * g[2] * g[3], g[2] * g[3], g[3])
+        return m4
 
     def _pow2_meta(self, meta: NDArray[np.int64]) -> NDArray[np.int64]:
         """Per stage and slab ``(idx_offset, NUt, NTt, NSt, log2 V, U, T, S, cb_offset)``."""
