@@ -104,8 +104,11 @@ def run_mode(lf: LightField, s: CompressionSettings, path: Path, dataset: str) -
 def label(s: CompressionSettings) -> str:
     V, U, T, S = s.tile
     k = f"k={s.codebook}" + (f"+{s.codebook2}" if s.mode == "residual" else "")
-    if s.mode == "predictive":
+    if s.mode == "warp":
+        k = "no residual"
+    if s.predicts:
         k += f" R{s.ref_spacing} q{s.ref_quality} b{s.pred_block}"
+        k += f" ph{s.phase}" if s.phase != 1 else ""
     if s.rd_lambda:
         k += f" rd{s.rd_lambda:g}"
     if s.entropy != "zstd":
@@ -351,14 +354,20 @@ def peer_at_ratio(peers: list[dict[str, Any]], name: str, ratio: float) -> float
 # -- main ------------------------------------------------------------------------------------
 def predictive_modes(quick: bool) -> list[CompressionSettings]:
     """Sparse references (every 8th view, big residual tiles) for high ratios; dense ones
-    (every 4th view, the paper's tiles) for high quality."""
+    (every 4th view, the paper's tiles) for high quality; warp (the prediction alone,
+    half-pixel phases) with both; and one predictive file at half-pixel phases, whose
+    decoder holds the warped prediction."""
     p = CompressionSettings(mode="predictive", pred_block=4, pred_block_uv=4, entropy="ppmd")
+    w = p.with_(mode="warp", codebook=1)
     out = [p.with_(tile=(4, 4, 2, 2), codebook=256, ref_spacing=8, ref_quality=95),
-           p.with_(tile=(2, 2, 2, 2), codebook=256, ref_spacing=4, ref_quality=90)]
+           p.with_(tile=(2, 2, 2, 2), codebook=256, ref_spacing=4, ref_quality=90),
+           w.with_(ref_spacing=8, ref_quality=95), w.with_(ref_spacing=4, ref_quality=90)]
     if not quick:
         out.insert(1, p.with_(tile=(4, 4, 2, 2), codebook=1024, ref_spacing=8, ref_quality=95))
         out.append(p.with_(tile=(2, 2, 2, 2), codebook=1024, ref_spacing=4, ref_quality=90,
                            rd_lambda=200.0))
+        out.append(p.with_(tile=(2, 2, 2, 2), codebook=1024, ref_spacing=4, ref_quality=90,
+                           rd_lambda=200.0, phase_step=2, max_disparity=2.0))
     return out
 
 
@@ -485,7 +494,7 @@ def plot_rd(result: dict[str, Any], path: Path) -> None:
                 ax.plot(*zip(*pts, strict=True), "-", alpha=0.6,
                         label=peer + (" (no random access)" if peer == "x265" else ""))
         for mode, marker in (("paper", "o"), ("ordered", "s"), ("ycc", "v"), ("residual", "^"),
-                             ("predictive", "D")):
+                             ("predictive", "D"), ("warp", "P")):
             pts = [(r["ratio"], r["psnr_db"]) for r in rows if r.get("mode") == mode]
             if pts:
                 ax.plot(*zip(*pts, strict=True), marker, ms=7, label=f"lightslab {mode}")
@@ -531,7 +540,8 @@ def plot_speed(result: dict[str, Any], path: Path) -> None:
     if not names:
         return
     fig, axes = plt.subplots(2, len(names), figsize=(6 * len(names), 8.5), squeeze=False)
-    marks = {"paper": "o", "ordered": "s", "ycc": "v", "residual": "^", "predictive": "D"}
+    marks = {"paper": "o", "ordered": "s", "ycc": "v", "residual": "^", "predictive": "D",
+             "warp": "P"}
     for j, ds in enumerate(names):
         sp = [x for x in result["speed"] if x["dataset"] == ds and "psnr_db" in x]
         for col, key, line, xlabel in (

@@ -22,7 +22,7 @@ def test_cli_round_trip(tmp_path: Path) -> None:
                             "--niter", "3"])
     assert r.exit_code == 0, r.output
     assert "ratio" in r.output and "PSNR" in r.output and "train" in r.output
-    assert "render several times slower" not in r.output  # said of predictive files only
+    assert "buy rate with fetch time" not in r.output  # said of predictive files only
     src = load_lfz(tmp_path / "x.lfz")
     assert src.stages[0].n_codewords == 32
     r = runner.invoke(app, ["decompress", str(tmp_path / "x.lfz"), "--out",
@@ -42,7 +42,7 @@ def test_cli_predictive_ppmd(tmp_path: Path) -> None:
         "--pred-block", "8", "--entropy", "ppmd", "--rd-lambda", "100", "--niter", "3"])
     assert r.exit_code == 0, r.output
     assert "predict" in r.output and "mode predictive" in r.output
-    assert "render several times slower" in r.output  # the speed trade-off is said
+    assert "buy rate with fetch time" in r.output  # the speed trade-off is said
     src = load_lfz(tmp_path / "p.lfz")
     assert src.prediction is not None and src.prediction.block_st == 8
     assert len(src.prediction.refs[0]) == 5  # one per 2 x 2 views, plus the flat one
@@ -52,6 +52,25 @@ def test_cli_predictive_ppmd(tmp_path: Path) -> None:
                                  "--pred-block", "3"])
     assert r.exit_code == 2 and "power of two" in r.output
     assert not (tmp_path / "q.lfz").exists()
+
+
+def test_cli_warp(tmp_path: Path) -> None:
+    lf = synthetic_lf(nv=4, nu=4, nt=16, ns=16)
+    save_lightfield(lf, tmp_path / "lf", progress=False)
+    r = CliRunner().invoke(app, [
+        "compress", str(tmp_path / "lf"), "--out", str(tmp_path / "w.lfz"), "--mode", "warp",
+        "--ref-spacing", "2", "--ref-quality", "95", "--max-disparity", "1"])
+    assert r.exit_code == 0, r.output
+    assert "mode warp" in r.output and "no residual" in r.output and "phase" not in r.output
+    assert "buy rate with fetch time" not in r.output  # warp files fetch fast
+    src = load_lfz(tmp_path / "w.lfz")
+    assert src.prediction is not None and src.prediction.phase_step == 2
+    assert src.packed_fetch.py_func.__name__ == "fetch_pw"
+    r = CliRunner().invoke(app, [
+        "compress", str(tmp_path / "lf"), "--out", str(tmp_path / "x.lfz"), "--mode", "warp",
+        "--phase-step", "3"])
+    assert r.exit_code == 2 and "phase_step must be 1, 2 or 4" in r.output
+    assert not (tmp_path / "x.lfz").exists()
 
 
 def test_cli_errors_are_one_line(tmp_path: Path) -> None:

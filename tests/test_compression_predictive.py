@@ -60,8 +60,9 @@ def numpy_prediction(src: Any, k: int) -> np.ndarray:
                                                                    cols // pv.block_st]
             r, di = (e >> 8).astype(int), (e & 0xFF).astype(int) - pv.d_zero
             rv, ru = pv.ref_uv[k][r, 0], pv.ref_uv[k][r, 1]
-            y = rows * 4 - g_row * di * (iv - rv)
-            x = cols * 4 - g_col * di * (iu - ru)
+            h, st = pv.phase_step // 2, pv.phase_step  # shifts rounded to the phase grid
+            y = rows * 4 - (g_row * di * (iv - rv) + h) // st * st
+            x = cols * 4 - (g_col * di * (iu - ru) + h) // st * st
             y0, x0, fy, fx = y >> 2, x >> 2, y & 3, x & 3
             ref = pv.refs[k].astype(np.int64)
 
@@ -76,9 +77,9 @@ def numpy_prediction(src: Any, k: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize(("tile", "kind", "max_d"), [
-    ((2, 2, 2, 2), "fetch_vqp1_pow2", 8.0),
+    ((2, 2, 2, 2), "fetch_vqpw2222", 8.0),  # warped prediction (tests/test_compression_warp)
     ((1, 3, 3, 2), "fetch_vqp", 8.0),
-    ((2, 2, 2, 2), "fetch_vqp1_pow2", 31.75),  # the largest range: shifts far off the image
+    ((2, 2, 2, 2), "fetch_vqpw2222", 31.75),  # the largest range: shifts far off the image
 ])
 def test_predictive_decode_matches_model(tmp_path: Path, tile: Any, kind: str,
                                          max_d: float) -> None:

@@ -22,6 +22,7 @@ class ModeName(StrEnum):
     ycc = "ycc"
     residual = "residual"
     predictive = "predictive"
+    warp = "warp"
 
 
 class EntropyName(StrEnum):
@@ -48,7 +49,11 @@ def _describe(s: dict[str, Any]) -> str:
     """``mode UxVxTxS k=K`` plus what sets the mode apart (one line, for the console)."""
     V, U, T, S = s["tile"]
     k = f"k={s['codebook']}" + (f"+{s['codebook2']}" if s["mode"] == "residual" else "")
-    extra = f" refs/{s['ref_spacing']} q{s['ref_quality']}" if s["mode"] == "predictive" else ""
+    predicts = s["mode"] in ("predictive", "warp")
+    if s["mode"] == "warp":
+        k = "no residual"
+    extra = f" refs/{s['ref_spacing']} q{s['ref_quality']}" if predicts else ""
+    extra += f" phase/{s['phase_step']}" if predicts and s.get("phase_step") else ""
     extra += f" rd {s['rd_lambda']:g}" if s.get("rd_lambda") else ""
     return f"{s['mode']} {U}x{V}x{T}x{S} {k}{extra} {s['entropy']}"
 
@@ -67,7 +72,8 @@ def register(app: typer.Typer) -> None:
         = 0.05,
         entropy: Annotated[EntropyName, typer.Option(help="entropy coder")] = EntropyName.zstd,
         mode: Annotated[ModeName, typer.Option(
-            help="paper (exact), ordered, ycc, residual, predictive")] = ModeName.ordered,
+            help="paper (exact), ordered, ycc, residual, predictive, warp (predictive "
+                 "without the residual: fastest at high ratios)")] = ModeName.ordered,
         ref_spacing: Annotated[int, typer.Option(
             help="predictive: one reference view per N x N views")] = 8,
         ref_quality: Annotated[int, typer.Option(
@@ -76,6 +82,9 @@ def register(app: typer.Typer) -> None:
             help="predictive: st block edge (px, power of two) sharing one disparity")] = 4,
         max_disparity: Annotated[float, typer.Option(
             help="predictive: disparity search range, st px per uv step")] = 8.0,
+        phase_step: Annotated[int | None, typer.Option(
+            help="predictive/warp: shifts rounded to 1 (quarter), 2 (half) or 4 (whole) "
+                 "quarter pixels; default 1 for predictive, 2 for warp")] = None,
         rd_lambda: Annotated[float, typer.Option(
             help="entropy-constrained encoding: squared error traded per bit (0: off)")]
         = 0.0,
@@ -111,7 +120,7 @@ def register(app: typer.Typer) -> None:
                 train_fraction=train_fraction, entropy=entropy.value,  # type: ignore[arg-type]
                 niter=niter, seed=seed, shear=shear_v, ref_spacing=ref_spacing,
                 ref_quality=ref_quality, pred_block=pred_block, max_disparity=max_disparity,
-                rd_lambda=rd_lambda,
+                rd_lambda=rd_lambda, phase_step=phase_step,
             )
             t0 = time.perf_counter()
             lf = load_lightfield(lf_path, progress=True)
@@ -133,10 +142,11 @@ def register(app: typer.Typer) -> None:
             print(f"times: load {load_s:.1f} s{pred_s}, train {t['train']:.1f} s, encode "
                   f"{t['encode']:.1f} s, write {t['write']:.1f} s")
             if res.settings.mode == "predictive":
-                print("note: predictive files buy rate with fetch time (each sample also reads "
-                      "a reference view bilinearly), so they render several times slower than "
-                      "paper or ordered files; benchmarks/compression.py measures both. For "
-                      "the fastest viewing, compress with --mode ordered.")
+                print("note: predictive files buy rate with fetch time (each sample adds a "
+                      "reference pixel to a residual codeword), so they render 2-8x slower "
+                      "than paper or ordered files; benchmarks/compression.py measures both. "
+                      "For the fastest viewing, compress with --mode warp (high ratios) or "
+                      "--mode ordered.")
 
     @app.command()
     def decompress(

@@ -27,6 +27,7 @@ from ._settings import CompressionSettings
 from ._vqcodec import (
     Progress,
     TiledField,
+    TrainResult,
     build_source,
     encode_all,
     estimate_shear,
@@ -101,7 +102,7 @@ def compress_lightfield(
     t0 = time.perf_counter()
     pred = None
     coded = lf
-    if s.mode == "predictive":
+    if s.predicts:
         if progress:
             progress("predict", 0, 1)
         pred = build_prediction(lf, s)
@@ -111,9 +112,14 @@ def compress_lightfield(
     t_pred = time.perf_counter() - t0 if pred is not None else 0.0
     shift_row, shift_col = _shifts(coded, s)
     tf = TiledField(coded, s.tile, shift_row, shift_col)
-    tr = train_codebooks(tf, s, progress)
-    t1 = time.perf_counter()
-    indices = encode_all(tf, tr.codebooks, s, scheduler, progress, tr.code_bits)
+    if s.mode == "warp":  # no residual: one all-zero codeword, which fetches skip
+        tr = TrainResult([np.zeros((1, int(np.prod(s.tile)), 3), np.int16)], 0.0, 0)
+        t1 = time.perf_counter()
+        indices = [[np.zeros(tf.grids[k], np.uint16) for k in range(len(lf.slabs))]]
+    else:
+        tr = train_codebooks(tf, s, progress)
+        t1 = time.perf_counter()
+        indices = encode_all(tf, tr.codebooks, s, scheduler, progress, tr.code_bits)
     t2 = time.perf_counter()
     meta = dict(lf.metadata)
     source = build_source(tf, tr.codebooks, indices, meta,
@@ -180,9 +186,9 @@ def decompress(path: str | Path) -> LightField:
 # -- --target-ratio -----------------------------------------------------------------------------
 def candidate_settings(base: CompressionSettings) -> list[CompressionSettings]:
     """The ladder ``--target-ratio`` searches: ordered single-stage VQ on 4D (2x2x2x2) and
-    2D (1x1x2x2) tiles over codebook sizes, two-stage residual VQ, and predictive VQ with
-    sparse (every 8th view) and dense (every 4th) references (the best measured
-    rate-distortion; see benchmarks/compression.py)."""
+    2D (1x1x2x2) tiles over codebook sizes, two-stage residual VQ, and predictive VQ and
+    warp (prediction only) with sparse (every 8th view) and dense (every 4th) references
+    (the best measured rate-distortion; see benchmarks/compression.py)."""
     out = [base.with_(mode="ordered", tile=(2, 2, 2, 2), codebook=k)
            for k in (256, 1024, 4096, 16384)]
     out += [base.with_(mode="ordered", tile=(1, 1, 2, 2), codebook=k) for k in (1024, 4096)]
@@ -196,6 +202,8 @@ def candidate_settings(base: CompressionSettings) -> list[CompressionSettings]:
             for k in (256, 1024)]
     out += [pred.with_(tile=(2, 2, 2, 2), codebook=k, ref_spacing=4, ref_quality=90)
             for k in (256, 1024)]
+    out += [pred.with_(mode="warp", codebook=1, ref_spacing=sp, ref_quality=q)
+            for sp, q in ((8, 95), (4, 90))]
     return out
 
 

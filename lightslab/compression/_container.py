@@ -50,8 +50,9 @@ from ._predict import RefCodecError, decode_ref, ref_crc
 
 MAGIC = b"LFZ\x1a"
 TRAILER = b"LFZE"
-CONTAINER_VERSION = 2
-READ_VERSIONS = (1, 2)  # version 2 added the optional prediction sections
+CONTAINER_VERSION = 3
+# version 2 added the optional prediction sections, 3 the prediction's phase_step
+READ_VERSIONS = (1, 2, 3)
 _PRE = struct.Struct("<4sHHII")
 _SEC = struct.Struct("<QQII")
 _END = struct.Struct("<4sQ")
@@ -79,6 +80,7 @@ class PredictionHeader(BaseModel):
     block_uv: int = Field(ge=1, le=1 << 15)
     block_st: int = Field(ge=1, le=1 << 15)
     n_disp: int = Field(ge=1, le=256)
+    phase_step: Literal[1, 2, 4] = 1
     ref_codec: Literal["webp"]
     ref_uv: list[list[list[int]]]  # per slab, per reference: (iv, iu)
     ref_bytes: list[list[int]]  # per slab, per reference: WebP length
@@ -225,7 +227,8 @@ def save_lfz(source: VQSource, path: str | Path, settings: dict[str, Any],
             e = np.ascontiguousarray(pv.entries[k], dtype="<u2").ravel().view(np.uint8)
             sections.append(e[1::2].tobytes() + e[0::2].tobytes())
         pred_header = PredictionHeader(
-            block_uv=pv.block_uv, block_st=pv.block_st, n_disp=pv.n_disp, ref_codec="webp",
+            block_uv=pv.block_uv, block_st=pv.block_st, n_disp=pv.n_disp,
+            phase_step=pv.phase_step, ref_codec="webp",  # type: ignore[arg-type]
             ref_uv=[u.tolist() for u in pv.ref_uv],
             ref_bytes=[[len(b) for b in bl] for bl in ref_blobs],
             ref_crc=[[ref_crc(r) for r in refs] for refs in pv.refs],
@@ -277,6 +280,8 @@ def parse_header(data: bytes, name: str = "<bytes>") -> tuple[Header, int]:
         n = len(header.slabs)
         if version < 2 or not len(p.ref_uv) == len(p.ref_bytes) == len(p.ref_crc) == n:
             raise LfzError(f"{name}: prediction tables for the wrong number of slabs")
+        if version < 3 and p.phase_step != 1:
+            raise LfzError(f"{name}: phase_step in a version {version} file")
         for k in range(n):
             if not 1 <= len(p.ref_uv[k]) == len(p.ref_bytes[k]) == len(p.ref_crc[k]) <= 256 or any(
                     len(uv) != 2 for uv in p.ref_uv[k]):
@@ -405,4 +410,4 @@ def _read_prediction(header: Header, slabs: list[LightSlab], section: Any,
         n = int(np.prod(grid))
         b = np.frombuffer(section(f"prediction entries {k}", 2 * n), np.uint8)
         entries.append(((b[:n].astype(np.uint16) << 8) | b[n:].astype(np.uint16)).reshape(grid))
-    return ViewPrediction(refs, uvs, entries, p.block_uv, p.block_st, p.n_disp)
+    return ViewPrediction(refs, uvs, entries, p.block_uv, p.block_st, p.n_disp, p.phase_step)

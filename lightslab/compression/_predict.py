@@ -123,7 +123,8 @@ def build_prediction(lf: LightField, s: CompressionSettings) -> Prediction:
     grids = [lf.slabs[k].shape for k in range(len(lf.slabs))]
     entries = [np.zeros(block_grid_shape(g, s.pred_block_uv, s.pred_block), np.uint16)
                for g in grids]
-    view = ViewPrediction(refs, ref_uvs, entries, s.pred_block_uv, s.pred_block, s.n_disp)
+    view = ViewPrediction(refs, ref_uvs, entries, s.pred_block_uv, s.pred_block, s.n_disp,
+                          s.phase)
     view.validate(list(lf.slabs))
     lanes, _, tab, pm = view.numba_parts(list(lf.slabs))
     found = []

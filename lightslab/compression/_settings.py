@@ -21,9 +21,17 @@ Modes
   disparity chosen per block of ``pred_block_uv`` x ``pred_block_uv`` views and
   ``pred_block`` x ``pred_block`` st pixels (|d| <= ``max_disparity`` st px per uv step,
   quarter-pixel steps); what the prediction misses is VQ-coded by ``codebook`` on
-  ``tile``. A fetch reads one block entry, four reference pixels and one codeword: still
-  O(1). See
-  :mod:`lightslab.lightfield._vqpred`.
+  ``tile``. A fetch reads one block entry, four reference pixels and one codeword, or,
+  where the decoder holds every phase of the references prefiltered, a block pointer, one
+  reference pixel and one codeword: still O(1). See
+  :mod:`lightslab.lightfield._vqpred`. ``phase_step`` 2 (or 4) rounds every view's shift
+  to half (or whole) pixels: four (or one) prefiltered phases per reference for the
+  decoder to hold, instead of sixteen, for a little prediction quality.
+* ``warp``: ``predictive`` without the residual: every sample is its block's shifted
+  reference pixel. Its one stage is a single all-zero codeword that the decoder skips, so
+  a fetch reads a block pointer and one prefiltered reference pixel, like the paper's
+  two loads. The fastest high-ratio mode, but its quality stops where the prediction
+  stops (occlusions, non-Lambertian surfaces).
 
 Every mode may set ``rd_lambda`` > 0: entropy-constrained encoding, each tile takes the
 codeword minimising squared error + ``rd_lambda`` x its code length in bits (see
@@ -40,8 +48,8 @@ from typing import Any, Literal
 
 from lightslab.lightfield._vq import Tile
 
-Mode = Literal["paper", "ordered", "ycc", "residual", "predictive"]
-MODES: tuple[str, ...] = ("paper", "ordered", "ycc", "residual", "predictive")
+Mode = Literal["paper", "ordered", "ycc", "residual", "predictive", "warp"]
+MODES: tuple[str, ...] = ("paper", "ordered", "ycc", "residual", "predictive", "warp")
 Entropy = Literal["zstd", "gzip", "xz", "ppmd"]
 ENTROPY_CODERS: tuple[str, ...] = ("zstd", "gzip", "xz", "ppmd")
 
@@ -77,6 +85,7 @@ class CompressionSettings:
     pred_block_uv: int = 4
     max_disparity: float = 8.0
     rd_lambda: float = 0.0
+    phase_step: int | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -106,8 +115,25 @@ class CompressionSettings:
                              f"got {self.max_disparity}")
         if not 0.0 <= self.rd_lambda < 1e9:
             raise ValueError(f"rd_lambda must be >= 0, got {self.rd_lambda}")
-        if self.mode == "predictive" and self.shear is not None:
-            raise ValueError("predictive mode aligns views by its own disparities; drop shear")
+        if self.predicts and self.shear is not None:
+            raise ValueError(f"{self.mode} mode aligns views by its own disparities; drop shear")
+        if self.phase_step not in (None, 1, 2, 4):
+            raise ValueError(f"phase_step must be 1, 2 or 4 quarter pixels (or None: "
+                             f"automatic), got {self.phase_step}")
+
+    @property
+    def phase(self) -> int:
+        """The prediction's phase step: ``phase_step``, or automatically 2 (half pixels)
+        for ``warp``, whose speed rests on holding few phases, and 1 (quarter pixels, the
+        best prediction) for ``predictive``."""
+        if self.phase_step is not None:
+            return self.phase_step
+        return 2 if self.mode == "warp" else 1
+
+    @property
+    def predicts(self) -> bool:
+        """Modes that predict views from references (``predictive``, ``warp``)."""
+        return self.mode in ("predictive", "warp")
 
     @property
     def stage_codebooks(self) -> tuple[int, ...]:

@@ -38,9 +38,15 @@ Numba layout (``numba_src``)
 * one stage otherwise: ``(idx, cb, tab, meta)`` with ``cb`` the packed RGB codebook, uint32
   ``r | g << 8 | b << 16`` flattened ``(K * n)``, so a fetch is table lookups plus two loads
   (index, then codeword sample);
-* predictive VQ (a :class:`~._vqpred.ViewPrediction` plus residual stages): the residual
-  stages' data as for several stages, then the prediction's arrays;
-  :func:`fetch_vqp1_pow2` (one stage, power-of-two tiles) or :func:`fetch_vqp` (tables);
+* predictive VQ (a :class:`~._vqpred.ViewPrediction` plus residual stages): where the
+  prediction's warped form (prefiltered phase images and block pointers,
+  :meth:`~._vqpred.ViewPrediction.warp_parts`) fits :func:`warp_budget`, one
+  residual stage on power-of-two tiles is read by :func:`fetch_vqpw2222` (2x2x2x2) or
+  :func:`fetch_vqpw` (a pointer, a phase-image pixel, an index and a codeword); an
+  all-zero single stage (the ``warp`` mode: no residual) is skipped by :func:`fetch_pw`
+  (a pointer and a pixel). Otherwise the four-tap prediction: the residual stages' data as
+  for several stages, then the prediction's arrays; :func:`fetch_vqp1_pow2` (one stage,
+  power-of-two tiles) or :func:`fetch_vqp` (tables). Both forms give the same values;
 * several stages: ``cb`` is int64 with 16-bit lanes ``(r + 1024) | (g + 1024) << 16 |
   (b + 1024) << 32`` per stage; lanes are added over stages, then unbiased and clamped.
 
@@ -63,7 +69,7 @@ from ._quad import GeometryError
 from ._slab import LightSlab
 from ._source import fetch_tagged, tagged_src, unpack_rgb
 from ._vqpred import _ONES as _LANES  # 1 in each of the three 16-bit lanes
-from ._vqpred import ViewPrediction, pred_lanes
+from ._vqpred import ViewPrediction, pred_lanes, warp_lanes
 
 _NUMBA_DEPS = ("lightslab.lightfield._vqpred",)
 
@@ -74,6 +80,16 @@ MAX_STAGES = 8  # keeps summed lanes below 0x8000 + bias (see _unbias_lanes)
 # Two-stage 2x2x2x2 sources whose K1 * K2 * 16 codeword samples fit this (4 bytes each:
 # 16 MiB) are read through one product codebook (see VQSource._product_2222).
 PRODUCT_CODEBOOK_MAX = 1 << 22
+# The warped prediction (prefiltered phase images) is built while it takes no more memory
+# than the raw samples would in the renderer's form (8 bytes each), or than a small floor
+# (light fields this small never run short of memory).
+WARP_BYTES_PER_SAMPLE = 8
+WARP_MIN_BUDGET = 256 << 20
+
+
+def warp_budget(n_samples: int) -> int:
+    """Bytes the warped prediction of a light field of ``n_samples`` may take."""
+    return max(WARP_BYTES_PER_SAMPLE * n_samples, WARP_MIN_BUDGET)
 
 
 @dataclass(frozen=True)
@@ -308,6 +324,59 @@ def fetch_vqp1_pow2_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: i
     return _unbias_lanes(_vqp1_acc(src, k, iv, iu, row, col), 1)
 
 
+@nb.njit(inline="always", cache=True)
+def fetch_vqpw_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
+                     col: int) -> np.uint64:
+    """Predictive VQ from the warped prediction (:meth:`ViewPrediction.warp_parts`), one
+    residual stage on unsheared power-of-two tiles: four loads, no interpolation.
+    ``src = (idx, cb, meta, ph, ptr, pw)``, ``meta`` as :func:`fetch_vq2_pow2`'s."""
+    idx, cb, meta, ph, ptr, pw = src
+    acc = np.int64(warp_lanes(ph, ptr, pw, k, iv, iu, row, col))
+    return _unbias_lanes(acc + _lanes_pow2(idx, cb, meta, k, iv, iu, row, col), 1)
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqpw(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    return _lanes_to_packed(fetch_vqpw_lanes(src, k, iv, iu, row, col))
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqpw2222_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
+                         col: int) -> np.uint64:
+    """:func:`fetch_vqpw_lanes` for 2x2x2x2 residual tiles: constant shifts."""
+    idx, cb, meta, ph, ptr, pw = src
+    acc = np.int64(warp_lanes(ph, ptr, pw, k, iv, iu, row, col))
+    kk = np.uint64(k)
+    t = meta[kk, 0] + (((iv >> 1) * meta[kk, 1] + (iu >> 1)) * meta[kk, 2] + (row >> 1)) * meta[
+        kk, 3] + (col >> 1)
+    off = ((iv & 1) << 3) | ((iu & 1) << 2) | ((row & 1) << 1) | (col & 1)
+    return _unbias_lanes(acc + cb[np.uint64((np.int64(idx[np.uint64(t)]) << 4) | off)], 1)
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqpw2222(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
+                   col: int) -> np.uint32:
+    return _lanes_to_packed(fetch_vqpw2222_lanes(src, k, iv, iu, row, col))
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_pw_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
+                   col: int) -> np.uint64:
+    """Prediction only (the one residual stage is all zeros, so it adds nothing and is not
+    read): two loads, ``src = (ph, ptr, pw)``."""
+    ph, ptr, pw = src
+    return warp_lanes(ph, ptr, pw, k, iv, iu, row, col)
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_pw(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    return _lanes_to_packed(fetch_pw_lanes(src, k, iv, iu, row, col))
+
+
+# packed fetch -> the same fetch returning lanes, for the kinds whose data is the same
+_LANES_TWIN: dict[Any, Any] = {}
+
+
 # Both loops read through ``fetch_tagged`` (the source kind is in ``src``'s type), so they
 # stay in numba's disk cache instead of recompiling in every process.
 @nb.njit(parallel=True, cache=True)
@@ -424,6 +493,62 @@ def _fetch_many_two_loads(two_d: Any, logs: Any, idx: Any, cb: Any, m4: Any, kvu
     return out
 
 
+@nb.njit(parallel=True, cache=True)
+def _fetch_many_warp(idx: Any, cb: Any, meta: Any, ph: Any, ptr: Any, pw: Any, kvurc: Any,
+                     dims: Any, bad: Any) -> Any:
+    """:func:`fetch_pw` (``idx``, ``cb`` and ``meta`` None) or :func:`fetch_vqpw` (the
+    residual stage as :func:`fetch_vq2_pow2` reads it) over many samples, in chunks of
+    tight passes as :func:`_fetch_many_two_loads`: addresses with the bounds test, the
+    pointer gather, the index gather, then the phase-image (and codeword) gather. None is
+    pruned by type at compile time; the arrays come as separate arguments because a tuple
+    of them measured 40 % slower."""
+    n = kvurc.shape[0]
+    out = np.empty(n, dtype=np.uint32)
+    nsl1 = dims.shape[0] - 1
+    for ch in nb.prange((n + _CHUNK - 1) // _CHUNK):
+        lo = ch * _CHUNK
+        m = min(n, lo + _CHUNK) - lo
+        ba = np.empty(_CHUNK, np.int64)
+        lin = np.empty(_CHUNK, np.int64)
+        ta = np.empty(_CHUNK, np.int64)
+        flag = np.int64(0)
+        for j in range(m):
+            i = lo + j
+            k, iv, iu, r, c = kvurc[i, 0], kvurc[i, 1], kvurc[i, 2], kvurc[i, 3], kvurc[i, 4]
+            kk = np.uint64(min(max(k, 0), nsl1))
+            flag |= (k | (nsl1 - k) | iv | (dims[kk, 0] - 1 - iv) | iu | (dims[kk, 1] - 1 - iu)
+                     | r | (dims[kk, 2] - 1 - r) | c | (dims[kk, 3] - 1 - c))
+            lb = pw[kk, 5]
+            ba[j] = pw[kk, 0] + ((iv * pw[kk, 1] + iu) * pw[kk, 2] + (r >> lb)) * pw[kk, 3] + (
+                c >> lb)
+            lin[j] = r * pw[kk, 4] + c
+            if meta is not None:
+                lv, lu, lt, ls = meta[kk, 4], meta[kk, 5], meta[kk, 6], meta[kk, 7]
+                t = (((iv >> lv) * meta[kk, 1] + (iu >> lu)) * meta[kk, 2] + (r >> lt)) * meta[
+                    kk, 3] + (c >> ls)
+                off = (((((iv & ((1 << lv) - 1)) << lu) | (iu & ((1 << lu) - 1))) << lt
+                        | (r & ((1 << lt) - 1))) << ls) | (c & ((1 << ls) - 1))
+                ta[j] = ((meta[kk, 0] + t) << 16) | off
+        if flag < 0:
+            bad[0] = lo
+            continue
+        for j in range(m):
+            ba[j] = np.int64(ptr[np.uint64(ba[j])]) + lin[j]
+        if meta is None:
+            for j in range(m):
+                out[lo + j] = _lanes_to_packed(ph[np.uint64(ba[j])])
+        else:
+            for j in range(m):
+                kk = np.uint64(kvurc[lo + j, 0])
+                sh = meta[kk, 4] + meta[kk, 5] + meta[kk, 6] + meta[kk, 7]
+                code = np.int64(idx[np.uint64(ta[j] >> 16)])
+                ta[j] = meta[kk, 8] + (code << sh) + (ta[j] & 0xFFFF)
+            for j in range(m):
+                acc = np.int64(ph[np.uint64(ba[j])]) + cb[np.uint64(ta[j])]
+                out[lo + j] = _unbias_pack(acc, 1)
+    return out
+
+
 def _pow2_logs(m4: NDArray[np.int64]) -> NDArray[np.int64] | None:
     strides = [int(m4[1, 0] - m4[0, 0]) if len(m4) > 1 else 1, *map(int, m4[0, 1:4])]
     if all(v > 0 and v & (v - 1) == 0 for v in strides):
@@ -451,6 +576,15 @@ def fetch_many(fetch: Any, src: Any, kvurc: Any, dims: Any, check: bool = True) 
         two_d = np.zeros(0, np.int64) if fetch is fetch_vq_1122 else None
         out = _fetch_many_two_loads(two_d, _pow2_logs(m4), idx, cb, m4, q, dims, bad)
         i = -1 if bad[0] < 0 else _first_outside(q[bad[0]:bad[0] + _CHUNK], dims) + int(bad[0])
+    elif fetch is fetch_pw or fetch is fetch_vqpw or fetch is fetch_vqpw2222:
+        bad = np.full(1, -1, np.int64)
+        ph, ptr, pw = src[-3:]
+        if fetch is fetch_pw:
+            out = _fetch_many_warp(None, None, None, ph, ptr, pw, q, dims, bad)
+        else:
+            idx, cb, m3 = src[:3]
+            out = _fetch_many_warp(idx, cb, m3, ph, ptr, pw, q, dims, bad)
+        i = -1 if bad[0] < 0 else _first_outside(q[bad[0]:bad[0] + _CHUNK], dims) + int(bad[0])
     else:
         i = _first_outside(q, dims) if len(q) and check else -1  # uneven slabs: a pass
         out = None if i >= 0 else _fetch_many(tagged_src(_Packed(fetch, tuple(src))), q)
@@ -458,6 +592,10 @@ def fetch_many(fetch: Any, src: Any, kvurc: Any, dims: Any, check: bool = True) 
         raise IndexError(f"sample row {i}, (k, iv, iu, row, col) = {tuple(q[i].tolist())}, lies "
                          f"outside its slab (slab shapes (NV, NU, NT, NS): {dims.tolist()})")
     return out
+
+
+_LANES_TWIN.update({fetch_vqp1_pow2: fetch_vqp1_pow2_lanes, fetch_vqpw: fetch_vqpw_lanes,
+                    fetch_vqpw2222: fetch_vqpw2222_lanes, fetch_pw: fetch_pw_lanes})
 
 
 @dataclass(frozen=True)
@@ -570,6 +708,12 @@ class VQSource:
         tab = np.concatenate(tab_parts).astype(np.int64)
         cb = np.concatenate(cb_parts)
         if self.prediction is not None:
+            warp = self._warp_parts()
+            if warp is not None and len(self.stages) == 1 and not self.stages[0].codebook.any():
+                return fetch_pw, warp
+            if warp is not None and self._pow2_unsheared and len(self.stages) == 1:
+                f = fetch_vqpw2222 if self.stages[0].tile == (2, 2, 2, 2) else fetch_vqpw
+                return f, (idx, cb.astype(np.int64), self._pow2_meta(meta), *warp)
             pred = self.prediction.numba_parts(self.slabs)
             n_arr = np.array([n_slabs], np.int64)
             if self._pow2_unsheared and len(self.stages) == 1:
@@ -606,6 +750,19 @@ class VQSource:
         if single:
             return fetch_vq, (idx, cb.astype(np.uint32), tab, meta)
         return fetch_vq_multi, (idx, cb.astype(np.int64), tab, meta, np.array([n_slabs], np.int64))
+
+    def _warp_parts(self) -> tuple[Any, ...] | None:
+        """The prediction's warped form, or None where its phase images would outgrow
+        :func:`warp_budget` (quarter-pixel files with dense references or large shifts) or
+        32-bit pointers: the four-tap form is read instead, the same values, slower."""
+        pv = self.prediction
+        assert pv is not None
+        if pv.warp_nbytes(self.slabs) > warp_budget(self.n_samples):
+            return None
+        try:
+            return pv.warp_parts(self.slabs)
+        except GeometryError:
+            return None
 
     def _tile_strides(self, meta: NDArray[np.int64], tile: Tile) -> NDArray[np.int64]:
         """Per slab ``(idx_offset, tile stride of iv, of iu, of row)`` of stage 1 (the
@@ -674,11 +831,11 @@ class VQSource:
         (the renderer's blending form: the one-stage power-of-two paths, and two stages fused
         into one product codebook, store their codebook so, which saves spreading every
         fetched sample; one-stage predictive power-of-two files compute lanes anyway)."""
-        return self._numba[0] in (fetch_vq_2222, fetch_vq_1122, fetch_vq_pow2, fetch_vqp1_pow2)
+        return self._numba[0] in (fetch_vq_2222, fetch_vq_1122, fetch_vq_pow2, *_LANES_TWIN)
 
     @cached_property
     def _lanes_src(self) -> tuple[Any, ...]:
-        if self._numba[0] is fetch_vqp1_pow2:  # computed lanes: the data is the same
+        if self._numba[0] in _LANES_TWIN:  # computed lanes: the data is the same
             return self._numba[1]
         idx, cb, meta = self._numba[1]
         c = cb.astype(np.uint64)
@@ -687,9 +844,7 @@ class VQSource:
 
     @property
     def numba_fetch(self) -> Any:
-        if self._numba[0] is fetch_vqp1_pow2:
-            return fetch_vqp1_pow2_lanes
-        return self._numba[0]
+        return _LANES_TWIN.get(self._numba[0], self._numba[0])
 
     @property
     def numba_src(self) -> tuple[Any, ...]:

@@ -11,7 +11,10 @@ pixels per uv step, positive beyond the st plane as in the renderer's refocus)
 with ``(rv, ru)`` the reference's uv index and ``(g_col, g_row)`` the slab's disparity
 signs (:meth:`LightSlab.disparity_signs`). The reference is read bilinearly at quarter-pixel
 precision (shifts are rounded to quarters, positions clamped to the image), in integers,
-so the encoder and every decoder compute exactly the same prediction.
+so the encoder and every decoder compute exactly the same prediction. With ``phase_step``
+2 (half pixels) or 4 (whole pixels) each shift, in quarter pixels, is then rounded to a
+multiple of the step, ``(q + step // 2) // step * step`` (floor division): fewer sub-pixel
+phases, so a decoder can hold every phase of every reference prefiltered (below).
 
 The choice of reference and disparity is constant over *blocks*: ``block_uv x block_uv``
 views times ``block_st x block_st`` st pixels (both powers of two). ``entries[k]`` holds,
@@ -20,6 +23,17 @@ per block ``(iv >> log2 block_uv, iu >> .., row >> log2 block_st, col >> ..)``, 
 
 A predictive VQ sample is ``clamp(pred + sum of the residual stages' codeword samples)``
 (see :mod:`._vq`). Memory after loading: the decoded reference images plus the entry grids.
+
+Warped form (what the renderer and random access read)
+------------------------------------------------------
+Inside one block a view's shift is constant, so its prediction is one *phase image* (the
+reference bilinearly resampled at one sub-pixel phase) read at a constant integer offset.
+:meth:`ViewPrediction.warp_parts` builds, at load, every phase of every reference
+(edge-padded by ``P`` pixels, enough for the largest shift any entry uses: reading the
+replicated padding gives exactly the clamped model above) and one pointer per view and
+st block, so a prediction is two loads: ``ph[ptr[iv, iu, row >> lb, col >> lb] + row * W +
+col]``. Memory: ``(4 / phase_step)**2`` padded images per reference, 8 bytes a pixel, plus
+4 bytes per view and st block.
 """
 
 from __future__ import annotations
@@ -35,6 +49,7 @@ from ._quad import GeometryError
 from ._slab import LightSlab
 
 QUARTER = 4  # sub-pixel steps per st pixel
+PHASE_STEPS = (1, 2, 4)  # quarter, half or whole pixels
 MAX_REFS = 256
 MAX_DISP = 256
 _ONES = np.uint64(1 | (1 << 16) | (1 << 32))
@@ -53,6 +68,7 @@ class ViewPrediction:
     block_uv: int
     block_st: int
     n_disp: int
+    phase_step: int = 1
 
     @property
     def d_zero(self) -> int:
@@ -65,6 +81,9 @@ class ViewPrediction:
         for name, b in (("block_uv", self.block_uv), ("block_st", self.block_st)):
             if b < 1 or b & (b - 1):
                 raise GeometryError(f"prediction {name} must be a power of two, got {b}")
+        if self.phase_step not in PHASE_STEPS:
+            raise GeometryError(f"prediction phase_step must be one of {PHASE_STEPS}, got "
+                                f"{self.phase_step}")
         if not 1 <= self.n_disp <= MAX_DISP:
             raise GeometryError(f"prediction: n_disp must lie in 1..{MAX_DISP}, got {self.n_disp}")
         if not len(self.refs) == len(self.ref_uv) == len(self.entries) == len(slabs):
@@ -105,7 +124,8 @@ class ViewPrediction:
         for k, slab in enumerate(slabs):
             nv, nu, nt, ns = slab.shape
             g_col, g_row = slab.disparity_signs()
-            rows_t, cols_t = shift_tables(self.n_disp, self.ref_uv[k], nv, nu, g_row, g_col)
+            rows_t, cols_t = shift_tables(self.n_disp, self.ref_uv[k], nv, nu, g_row, g_col,
+                                          self.phase_step)
             # one replicated row and column of padding (see pred_at)
             r = np.pad(self.refs[k], ((0, 0), (0, 1), (0, 1), (0, 0)), mode="edge").astype(
                 np.uint32)
@@ -127,6 +147,67 @@ class ViewPrediction:
         )
 
 
+    def _block_shifts(self, slab: LightSlab, k: int) -> tuple[Any, Any, Any, int]:
+        """Per view and st block of slab ``k``: the reference, the row and column shifts
+        (quarter pixels), and the padding (pixels) that covers every shift."""
+        nv, nu = slab.shape[:2]
+        g_col, g_row = slab.disparity_signs()
+        rows_t, cols_t = shift_tables(self.n_disp, self.ref_uv[k], nv, nu, g_row, g_col,
+                                      self.phase_step)
+        _, _, NTb, NSb = self.grid_shape(slab)
+        iv = np.arange(nv)[:, None, None, None]
+        iu = np.arange(nu)[None, :, None, None]
+        bu = self.block_uv
+        e = self.entries[k].astype(np.int64)[iv // bu, iu // bu, np.arange(NTb)[:, None],
+                                             np.arange(NSb)[None, :]]
+        r, di = e >> 8, e & 0xFF
+        sq_r, sq_c = rows_t[r, di, iv], cols_t[r, di, iu]
+        pad = int(max(np.abs(sq_r).max(), np.abs(sq_c).max())) // QUARTER + 1
+        return r, sq_r, sq_c, pad
+
+    def warp_nbytes(self, slabs: list[LightSlab]) -> int:
+        """Bytes :meth:`warp_parts` would allocate (phase images and pointers)."""
+        n_ph = (QUARTER // self.phase_step) ** 2
+        total = 0
+        for k, slab in enumerate(slabs):
+            nt, ns = slab.shape[2:]
+            pad = self._block_shifts(slab, k)[3]
+            total += 8 * n_ph * len(self.refs[k]) * (nt + 2 * pad) * (ns + 2 * pad)
+            total += 4 * int(np.prod(self.grid_shape(slab)[2:])) * slab.shape[0] * slab.shape[1]
+        return total
+
+    def warp_parts(self, slabs: list[LightSlab]) -> tuple[Any, ...]:
+        """``(ph, ptr, pw)`` read by :func:`warp_lanes` (the module docstring's warped form).
+
+        ``ph``: every slab's phase images (:func:`phase_images`), flat uint64; ``ptr``: per
+        slab ``(NV, NU, NTb, NSb)`` uint32 offsets into ``ph`` of the pixel ``(0, 0)`` of
+        each view's st block; ``pw[k] = (ptr_off, NU, NTb, NSb, W, log2 block_st)``.
+        Raises GeometryError when ``ph`` would outgrow 32-bit pointers."""
+        ph_parts, ptr_parts = [], []
+        pw = np.zeros((len(slabs), 6), dtype=np.int64)
+        ph_off = ptr_off = 0
+        n_side = QUARTER // self.phase_step
+        for k, slab in enumerate(slabs):
+            nt, ns = slab.shape[2:]
+            r, sq_r, sq_c, pad = self._block_shifts(slab, k)
+            _, _, NTb, NSb = self.grid_shape(slab)
+            H, W = nt + 2 * pad, ns + 2 * pad
+            # y + 4 pad = 4 row + (4 pad - sq): phase from the low bits, the rest an offset
+            ph_i = (((-sq_r) & 3) // self.phase_step) * n_side + ((-sq_c) & 3) // self.phase_step
+            oy = (QUARTER * pad - sq_r) >> 2
+            ox = (QUARTER * pad - sq_c) >> 2
+            ptr = ph_off + ((r * n_side * n_side + ph_i) * H + oy) * W + ox
+            ph = np.stack([phase_images(ref, pad, self.phase_step) for ref in self.refs[k]])
+            if ph_off + ph.size >= 1 << 32:
+                raise GeometryError("prediction: phase images outgrow 32-bit pointers")
+            ph_parts.append(ph.reshape(-1))
+            ptr_parts.append(np.ascontiguousarray(ptr, dtype=np.uint32).reshape(-1))
+            pw[k] = (ptr_off, slab.shape[1], NTb, NSb, W, self.block_st.bit_length() - 1)
+            ph_off += ph.size
+            ptr_off += ptr_parts[-1].size
+        return np.concatenate(ph_parts), np.concatenate(ptr_parts), pw
+
+
 def block_grid_shape(shape: tuple[int, int, int, int], block_uv: int,
                      block_st: int) -> tuple[int, int, int, int]:
     nv, nu, nt, ns = shape
@@ -134,15 +215,37 @@ def block_grid_shape(shape: tuple[int, int, int, int], block_uv: int,
 
 
 def shift_tables(n_disp: int, ref_uv: NDArray[np.int64], nv: int, nu: int, g_row: float,
-                 g_col: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+                 g_col: float, phase_step: int = 1) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Quarter-pixel shifts ``(R, n_disp, NV)`` along rows, ``g_row * (i - d_zero) * (iv -
-    rv)``, and ``(R, n_disp, NU)`` along columns, per reference, disparity and view."""
+    rv)``, and ``(R, n_disp, NU)`` along columns, per reference, disparity and view, each
+    rounded to a multiple of ``phase_step`` (see the module docstring)."""
     dq = np.arange(n_disp, dtype=np.int64) - (n_disp - 1) // 2  # quarter pixels per uv step
     dv = np.arange(nv, dtype=np.int64)[None, :] - ref_uv[:, :1]  # (R, NV)
     du = np.arange(nu, dtype=np.int64)[None, :] - ref_uv[:, 1:2]
     rows = int(g_row) * dq[None, :, None] * dv[:, None, :]
     cols = int(g_col) * dq[None, :, None] * du[:, None, :]
+    h = phase_step // 2
+    rows = (rows + h) // phase_step * phase_step
+    cols = (cols + h) // phase_step * phase_step
     return rows.astype(np.int64), cols.astype(np.int64)
+
+
+def phase_images(ref: NDArray[np.uint8], pad: int, phase_step: int) -> NDArray[np.uint64]:
+    """``(n_ph, NT + 2 pad, NS + 2 pad)`` lanes ``r | g << 16 | b << 32`` (what the renderer
+    blends, so no spreading per fetch): reference ``ref`` (NT, NS, 3)
+    edge-padded by ``pad`` and read bilinearly at every phase ``(fy, fx)`` (quarter pixels,
+    multiples of ``phase_step``; index ``(fy // step) * (4 // step) + fx // step``), rounded
+    exactly as :func:`pred_at` rounds."""
+    p = np.pad(ref, ((pad, pad + 1), (pad, pad + 1), (0, 0)), mode="edge").astype(np.int32)
+    fr = range(0, QUARTER, phase_step)
+    out = np.empty((len(fr) ** 2, ref.shape[0] + 2 * pad, ref.shape[1] + 2 * pad), np.uint64)
+    for a, fy in enumerate(fr):
+        for b, fx in enumerate(fr):
+            top = p[:-1, :-1] * (4 - fx) + p[:-1, 1:] * fx
+            bot = p[1:, :-1] * (4 - fx) + p[1:, 1:] * fx
+            v = ((top * (4 - fy) + bot * fy + 8) >> 4).astype(np.uint64)
+            out[a * len(fr) + b] = v[..., 0] | (v[..., 1] << np.uint64(16)) | (v[..., 2] << np.uint64(32))
+    return out
 
 
 @nb.njit(inline="always", cache=True)
@@ -171,6 +274,17 @@ def pred_at(lanes: Any, tab: Any, pm: Any, k: int, r: Any, di: Any,
     bot = _spread(lanes[np.uint64(p00 + w)]) * wx0 + _spread(lanes[np.uint64(p00 + w + 1)]) * wx1
     acc = top * np.uint64(4 - fy) + bot * np.uint64(fy)
     return ((acc + np.uint64(8) * _ONES) >> np.uint64(4)) & _MASK12
+
+
+@nb.njit(inline="always", cache=True)
+def warp_lanes(ph: Any, ptr: Any, pw: Any, k: int, iv: int, iu: int, row: int,
+               col: int) -> np.uint64:
+    """Prediction lanes ``r | g << 16 | b << 32`` from the warped form: two loads, the
+    same values as :func:`pred_lanes`."""
+    kk = np.uint64(k)
+    lb = pw[kk, 5]
+    blk = pw[kk, 0] + ((iv * pw[kk, 1] + iu) * pw[kk, 2] + (row >> lb)) * pw[kk, 3] + (col >> lb)
+    return ph[np.uint64(np.int64(ptr[np.uint64(blk)]) + row * pw[kk, 4] + col)]
 
 
 @nb.njit(inline="always", cache=True)

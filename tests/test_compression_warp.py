@@ -1,0 +1,176 @@
+"""The warped prediction (prefiltered phase images + block pointers) and the ``warp`` mode.
+
+The warped form is a decoder-side rewrite of the four-tap prediction: both must give the
+same value for every sample, at every phase step, including shifts far off the image.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from test_compression import synthetic_lf
+from test_compression_predictive import (
+    PRED,
+    _header,
+    _rewrite_header,
+    numpy_prediction,
+    shifted_field,
+)
+
+from lightslab.compression import (
+    CompressionSettings,
+    LfzError,
+    compress_lightfield,
+    load_lfz,
+    psnr,
+)
+from lightslab.compression._tiles import crop_grid, tiles_to_grid
+from lightslab.lightfield import _vq, unpack_rgb
+from lightslab.lightfield._vqpred import shift_tables
+
+
+def _load(path: Path, monkeypatch: Any, warped: bool) -> Any:
+    """``path`` read with the warped form allowed (any size) or refused."""
+    with monkeypatch.context() as m:
+        m.setattr(_vq, "WARP_BYTES_PER_SAMPLE", 1 << 40 if warped else 0)
+        m.setattr(_vq, "WARP_MIN_BUDGET", 0)
+        src = load_lfz(path)
+        src.packed_fetch  # noqa: B018 - builds the numba form under the patched limit
+    return src
+
+
+def _model(src: Any, k: int) -> np.ndarray:
+    """Prediction (numpy, float-free) plus every stage's codewords, clamped."""
+    total = numpy_prediction(src, k)
+    for j, stg in enumerate(src.stages):
+        g = stg.indices[k]
+        grid = tiles_to_grid(stg.codebook[g.ravel()].astype(np.int64), stg.tile, g.shape)
+        total += crop_grid(grid, src.slabs[k].shape, *src.shifts(j, k))
+    return np.clip(total, 0, 255).astype(np.uint8)
+
+
+def _queries(src: Any, n: int, seed: int = 5) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    dims = np.array([s.shape for s in src.slabs])
+    k = rng.integers(0, len(dims), n)
+    return np.stack([k] + [(rng.random(n) * dims[k, j]).astype(np.int64) for j in range(4)], 1)
+
+
+@pytest.mark.parametrize(("mode", "tile", "phase_step", "max_d", "kinds"), [
+    ("predictive", (2, 2, 2, 2), 1, 8.0, ("fetch_vqpw2222", "fetch_vqp1_pow2")),
+    ("predictive", (2, 2, 2, 2), 2, 31.75, ("fetch_vqpw2222", "fetch_vqp1_pow2")),  # far shifts
+    ("predictive", (1, 2, 4, 2), 4, 3.0, ("fetch_vqpw", "fetch_vqp1_pow2")),
+    ("predictive", (1, 3, 3, 2), 2, 3.0, ("fetch_vqp", "fetch_vqp")),  # tables: no warped form
+    ("warp", (2, 2, 2, 2), None, 8.0, ("fetch_pw", "fetch_vqp1_pow2")),
+    ("warp", (1, 3, 3, 2), 1, 2.0, ("fetch_pw", "fetch_vqp")),  # the zero stage is skipped
+])
+def test_warped_form_equals_four_tap_model(tmp_path: Path, monkeypatch: Any, mode: str,
+                                          tile: Any, phase_step: int | None, max_d: float,
+                                          kinds: tuple[str, str]) -> None:
+    lf = synthetic_lf(nv=5, nu=6, nt=13, ns=11, n_slabs=2)  # odd sizes: clamped edges
+    s = PRED.with_(mode=mode, tile=tile, ref_spacing=4, pred_block=4, pred_block_uv=2,
+                   max_disparity=max_d, phase_step=phase_step)
+    res = compress_lightfield(lf, tmp_path / "w.lfz", s)
+    warped = _load(res.path, monkeypatch, True)
+    taps = _load(res.path, monkeypatch, False)
+    assert (warped.packed_fetch.py_func.__name__, taps.packed_fetch.py_func.__name__) == kinds
+    assert warped.prediction.phase_step == s.phase
+    q = _queries(warped, 20_000)
+    for k in range(2):
+        want = _model(warped, k)
+        assert np.array_equal(warped.decode_slab(k), want)
+        assert np.array_equal(taps.decode_slab(k), want)
+    got = unpack_rgb(warped.fetch_many(q))
+    assert np.array_equal(got, unpack_rgb(taps.fetch_many(q)))
+    assert np.array_equal(got[:50], np.stack([_model(warped, int(r[0]))[tuple(r[1:])]
+                                              for r in q[:50]]))
+    with pytest.raises(IndexError, match="row 3"):  # random access still refuses outsiders
+        bad = q[:10].copy()
+        bad[3, 4] = 11
+        warped.fetch_many(bad)
+    if mode == "warp":
+        (stage,) = warped.stages
+        assert stage.n_codewords == 1 and not stage.codebook.any()
+
+
+@pytest.mark.parametrize("step", [1, 2, 4])
+def test_phase_step_rounds_shifts_to_its_grid(step: int) -> None:
+    ref_uv = np.array([[1, 2], [3, 0]], np.int64)
+    rows, cols = shift_tables(33, ref_uv, 5, 6, -1.0, 1.0, step)
+    exact_r, exact_c = shift_tables(33, ref_uv, 5, 6, -1.0, 1.0, 1)
+    for got, exact in ((rows, exact_r), (cols, exact_c)):
+        assert (got % step == 0).all()
+        assert (np.abs(got - exact) <= step // 2).all()
+        assert np.array_equal(got, (exact + step // 2) // step * step)  # ties round up
+
+
+def test_warp_mode_is_the_prediction_alone(tmp_path: Path) -> None:
+    lf = shifted_field(1.0, nv=8, nu=8, n=48)  # one plane at a whole-pixel disparity
+    s = PRED.with_(ref_quality=95, ref_spacing=4)
+    w = compress_lightfield(lf, tmp_path / "w.lfz", s.with_(mode="warp"))
+    p = compress_lightfield(lf, tmp_path / "p.lfz", s.with_(phase_step=2))
+    assert w.source.prediction.phase_step == 2  # warp's automatic phase step
+    assert w.file_bytes < p.file_bytes  # no residual indices or codebook
+    src = load_lfz(w.path)
+    assert src.packed_fetch.py_func.__name__ == "fetch_pw"
+    assert w.psnr_db == pytest.approx(psnr(lf, src), abs=1e-9)
+    assert w.psnr_db > 28.0
+    assert np.array_equal(src.decode_slab(0), np.clip(numpy_prediction(src, 0), 0, 255))
+
+
+def test_warped_memory_is_what_is_allocated_and_bounded(tmp_path: Path,
+                                                        monkeypatch: Any) -> None:
+    lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32, n_slabs=2)
+    res = compress_lightfield(lf, tmp_path / "w.lfz", PRED.with_(mode="warp", max_disparity=1.0))
+    src = load_lfz(res.path)
+    pv = src.prediction
+    ph, ptr, _pw = pv.warp_parts(src.slabs)
+    need = pv.warp_nbytes(src.slabs)
+    assert need == ph.nbytes + ptr.nbytes
+    assert _vq.warp_budget(src.n_samples) == max(8 * src.n_samples, 256 << 20)
+    # a budget just too small for it: the four-tap form is read, with the same values
+    monkeypatch.setattr(_vq, "WARP_MIN_BUDGET", need - 1)
+    monkeypatch.setattr(_vq, "WARP_BYTES_PER_SAMPLE", 0)
+    small = load_lfz(res.path)
+    assert small.packed_fetch is _vq.fetch_vqp1_pow2
+    monkeypatch.setattr(_vq, "WARP_MIN_BUDGET", need)
+    fits = load_lfz(res.path)
+    assert fits.packed_fetch is _vq.fetch_pw
+    assert np.array_equal(small.decode_slab(1), fits.decode_slab(1))
+
+
+def _as_version_2(data: bytes, header: dict[str, Any]) -> bytes:
+    out = _rewrite_header(data, header)
+    return out[:4] + (2).to_bytes(2, "little") + out[6:]
+
+
+def test_phase_step_in_the_container(tmp_path: Path) -> None:
+    lf = synthetic_lf(nv=4, nu=4, nt=16, ns=16)
+    res = compress_lightfield(lf, tmp_path / "h.lfz", PRED.with_(phase_step=2))
+    data = res.path.read_bytes()
+    header, _ = _header(data)
+    assert header["version"] == 3 and header["prediction"]["phase_step"] == 2
+    assert load_lfz(res.path).prediction.phase_step == 2
+    # version 2 files predate phase_step: one that claims a coarser step is refused
+    (tmp_path / "v2.lfz").write_bytes(_as_version_2(data, {**header, "version": 2}))
+    with pytest.raises(LfzError, match="phase_step in a version 2 file"):
+        load_lfz(tmp_path / "v2.lfz")
+    # and a version 2 predictive file as version 2 wrote it (no field: quarter pixels) reads
+    q = compress_lightfield(lf, tmp_path / "q.lfz", PRED)
+    qdata = q.path.read_bytes()
+    qh, _ = _header(qdata)
+    qh = {**qh, "version": 2}
+    qh["prediction"] = {k: v for k, v in qh["prediction"].items() if k != "phase_step"}
+    (tmp_path / "q2.lfz").write_bytes(_as_version_2(qdata, qh))
+    old = load_lfz(tmp_path / "q2.lfz")
+    assert old.prediction.phase_step == 1
+    assert np.array_equal(old.decode_slab(0), q.source.decode_slab(0))
+
+
+def test_warp_settings_refused() -> None:
+    for kw in ({"phase_step": 3}, {"phase_step": 0}, {"mode": "warp", "shear": 1.0}):
+        with pytest.raises(ValueError):
+            CompressionSettings(**kw)  # type: ignore[arg-type]
