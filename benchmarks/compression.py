@@ -108,6 +108,7 @@ def label(s: CompressionSettings) -> str:
         k = "no residual"
     if s.predicts:
         k += f" R{s.ref_spacing} q{s.ref_quality} b{s.pred_block}"
+        k += f" d{s.max_disparity:g}" if s.max_disparity != 8.0 else ""
         k += f" ph{s.phase}" if s.phase != 1 else ""
     if s.rd_lambda:
         k += f" rd{s.rd_lambda:g}"
@@ -366,8 +367,10 @@ def predictive_modes(quick: bool) -> list[CompressionSettings]:
         out.insert(1, p.with_(tile=(4, 4, 2, 2), codebook=1024, ref_spacing=8, ref_quality=95))
         out.append(p.with_(tile=(2, 2, 2, 2), codebook=1024, ref_spacing=4, ref_quality=90,
                            rd_lambda=200.0))
+        # the same with disparities up to 2 st px per uv step: dense references see small
+        # shifts, and the smaller padding lets the decoder hold the warped prediction
         out.append(p.with_(tile=(2, 2, 2, 2), codebook=1024, ref_spacing=4, ref_quality=90,
-                           rd_lambda=200.0, phase_step=2, max_disparity=2.0))
+                           rd_lambda=200.0, max_disparity=2.0))
     return out
 
 

@@ -202,6 +202,10 @@ def candidate_settings(base: CompressionSettings) -> list[CompressionSettings]:
             for k in (256, 1024)]
     out += [pred.with_(tile=(2, 2, 2, 2), codebook=k, ref_spacing=4, ref_quality=90)
             for k in (256, 1024)]
+    # dense references with a short disparity range: on small baselines the same quality,
+    # and a decoder-side warped prediction small enough to hold (several times faster)
+    out += [pred.with_(tile=(2, 2, 2, 2), codebook=k, ref_spacing=4, ref_quality=90,
+                       max_disparity=2.0) for k in (256, 1024)]
     out += [pred.with_(mode="warp", codebook=1, ref_spacing=sp, ref_quality=q)
             for sp, q in ((8, 95), (4, 90))]
     return out
