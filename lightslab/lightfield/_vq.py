@@ -374,7 +374,10 @@ def fetch_pw(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int)
 
 
 # packed fetch -> the same fetch returning lanes, for the kinds whose data is the same
-_LANES_TWIN: dict[Any, Any] = {}
+_LANES_TWIN: dict[Any, Any] = {
+    fetch_vqp1_pow2: fetch_vqp1_pow2_lanes, fetch_vqpw: fetch_vqpw_lanes,
+    fetch_vqpw2222: fetch_vqpw2222_lanes, fetch_pw: fetch_pw_lanes,
+}
 
 
 # Both loops read through ``fetch_tagged`` (the source kind is in ``src``'s type), so they
@@ -594,10 +597,6 @@ def fetch_many(fetch: Any, src: Any, kvurc: Any, dims: Any, check: bool = True) 
     return out
 
 
-_LANES_TWIN.update({fetch_vqp1_pow2: fetch_vqp1_pow2_lanes, fetch_vqpw: fetch_vqpw_lanes,
-                    fetch_vqpw2222: fetch_vqpw2222_lanes, fetch_pw: fetch_pw_lanes})
-
-
 @dataclass(frozen=True)
 class _Packed:
     """A fetch returning packed RGB with its data, in the shape ``tagged_src`` reads."""
@@ -708,8 +707,8 @@ class VQSource:
         tab = np.concatenate(tab_parts).astype(np.int64)
         cb = np.concatenate(cb_parts)
         if self.prediction is not None:
-            warp = self._warp_parts()
-            if warp is not None and len(self.stages) == 1 and not self.stages[0].codebook.any():
+            warp = self._warp_parts() if len(self.stages) == 1 else None  # one stage only
+            if warp is not None and not self.stages[0].codebook.any():
                 return fetch_pw, warp
             if warp is not None and self._pow2_unsheared and len(self.stages) == 1:
                 f = fetch_vqpw2222 if self.stages[0].tile == (2, 2, 2, 2) else fetch_vqpw

@@ -146,7 +146,6 @@ class ViewPrediction:
             pmeta,
         )
 
-
     def _block_shifts(self, slab: LightSlab, k: int) -> tuple[Any, Any, Any, int]:
         """Per view and st block of slab ``k``: the reference, the row and column shifts
         (quarter pixels), and the padding (pixels) that covers every shift."""
