@@ -127,9 +127,12 @@ def test_warped_memory_is_what_is_allocated_and_bounded(tmp_path: Path,
     res = compress_lightfield(lf, tmp_path / "w.lfz", PRED.with_(mode="warp", max_disparity=1.0))
     src = load_lfz(res.path)
     pv = src.prediction
-    ph, ptr, _pw = pv.warp_parts(src.slabs)
+    parts = pv.warp_parts(src.slabs)
+    assert parts is not None
+    ph, ptr, _pw = parts
     need = pv.warp_nbytes(src.slabs)
     assert need == ph.nbytes + ptr.nbytes
+    assert pv.warp_parts(src.slabs, need - 1) is None and pv.warp_parts(src.slabs, need)
     assert _vq.warp_budget(src.n_samples) == max(8 * src.n_samples, 256 << 20)
     # a budget just too small for it: the four-tap form is read, with the same values
     monkeypatch.setattr(_vq, "WARP_MIN_BUDGET", need - 1)

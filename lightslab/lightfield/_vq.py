@@ -751,17 +751,11 @@ class VQSource:
         return fetch_vq_multi, (idx, cb.astype(np.int64), tab, meta, np.array([n_slabs], np.int64))
 
     def _warp_parts(self) -> tuple[Any, ...] | None:
-        """The prediction's warped form, or None where its phase images would outgrow
-        :func:`warp_budget` (quarter-pixel files with dense references or large shifts) or
-        32-bit pointers: the four-tap form is read instead, the same values, slower."""
-        pv = self.prediction
-        assert pv is not None
-        if pv.warp_nbytes(self.slabs) > warp_budget(self.n_samples):
-            return None
-        try:
-            return pv.warp_parts(self.slabs)
-        except GeometryError:
-            return None
+        """The prediction's warped form, or None where it would outgrow :func:`warp_budget`
+        (quarter-pixel files with dense references or large shifts) or 32-bit pointers: the
+        four-tap form is read instead, the same values, slower."""
+        assert self.prediction is not None
+        return self.prediction.warp_parts(self.slabs, warp_budget(self.n_samples))
 
     def _tile_strides(self, meta: NDArray[np.int64], tile: Tile) -> NDArray[np.int64]:
         """Per slab ``(idx_offset, tile stride of iv, of iu, of row)`` of stage 1 (the

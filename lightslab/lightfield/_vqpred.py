@@ -166,29 +166,37 @@ class ViewPrediction:
 
     def warp_nbytes(self, slabs: list[LightSlab]) -> int:
         """Bytes :meth:`warp_parts` would allocate (phase images and pointers)."""
+        shifts = [self._block_shifts(slab, k) for k, slab in enumerate(slabs)]
+        return self._warp_nbytes(slabs, [sh[3] for sh in shifts])
+
+    def _warp_nbytes(self, slabs: list[LightSlab], pads: list[int]) -> int:
         n_ph = (QUARTER // self.phase_step) ** 2
         total = 0
-        for k, slab in enumerate(slabs):
-            nt, ns = slab.shape[2:]
-            pad = self._block_shifts(slab, k)[3]
+        for k, (slab, pad) in enumerate(zip(slabs, pads, strict=True)):
+            nv, nu, nt, ns = slab.shape
             total += 8 * n_ph * len(self.refs[k]) * (nt + 2 * pad) * (ns + 2 * pad)
-            total += 4 * int(np.prod(self.grid_shape(slab)[2:])) * slab.shape[0] * slab.shape[1]
+            total += 4 * int(np.prod(self.grid_shape(slab)[2:])) * nv * nu
         return total
 
-    def warp_parts(self, slabs: list[LightSlab]) -> tuple[Any, ...]:
-        """``(ph, ptr, pw)`` read by :func:`warp_lanes` (the module docstring's warped form).
+    def warp_parts(self, slabs: list[LightSlab],
+                   budget_bytes: int | None = None) -> tuple[Any, ...] | None:
+        """``(ph, ptr, pw)`` read by :func:`warp_lanes` (the module docstring's warped form),
+        or None when they would take more than ``budget_bytes`` or outgrow 32-bit pointers.
 
         ``ph``: every slab's phase images (:func:`phase_images`), flat uint64; ``ptr``: per
         slab ``(NV, NU, NTb, NSb)`` uint32 offsets into ``ph`` of the pixel ``(0, 0)`` of
-        each view's st block; ``pw[k] = (ptr_off, NU, NTb, NSb, W, log2 block_st)``.
-        Raises GeometryError when ``ph`` would outgrow 32-bit pointers."""
+        each view's st block; ``pw[k] = (ptr_off, NU, NTb, NSb, W, log2 block_st)``."""
+        shifts = [self._block_shifts(slab, k) for k, slab in enumerate(slabs)]
+        if budget_bytes is not None and self._warp_nbytes(
+                slabs, [sh[3] for sh in shifts]) > budget_bytes:
+            return None
         ph_parts, ptr_parts = [], []
         pw = np.zeros((len(slabs), 6), dtype=np.int64)
         ph_off = ptr_off = 0
         n_side = QUARTER // self.phase_step
         for k, slab in enumerate(slabs):
             nt, ns = slab.shape[2:]
-            r, sq_r, sq_c, pad = self._block_shifts(slab, k)
+            r, sq_r, sq_c, pad = shifts[k]
             _, _, NTb, NSb = self.grid_shape(slab)
             H, W = nt + 2 * pad, ns + 2 * pad
             # y + 4 pad = 4 row + (4 pad - sq): phase from the low bits, the rest an offset
@@ -198,7 +206,7 @@ class ViewPrediction:
             ptr = ph_off + ((r * n_side * n_side + ph_i) * H + oy) * W + ox
             ph = np.stack([phase_images(ref, pad, self.phase_step) for ref in self.refs[k]])
             if ph_off + ph.size >= 1 << 32:
-                raise GeometryError("prediction: phase images outgrow 32-bit pointers")
+                return None
             ph_parts.append(ph.reshape(-1))
             ptr_parts.append(np.ascontiguousarray(ptr, dtype=np.uint32).reshape(-1))
             pw[k] = (ptr_off, slab.shape[1], NTb, NSb, W, self.block_st.bit_length() - 1)
