@@ -356,8 +356,8 @@ def peer_at_ratio(peers: list[dict[str, Any]], name: str, ratio: float) -> float
 def predictive_modes(quick: bool) -> list[CompressionSettings]:
     """Sparse references (every 8th view, big residual tiles) for high ratios; dense ones
     (every 4th view, the paper's tiles) for high quality; warp (the prediction alone,
-    half-pixel phases) with both; and one predictive file at half-pixel phases, whose
-    decoder holds the warped prediction."""
+    half-pixel phases) with both; and the dense k=1024 file again with a 2 px disparity
+    range, small enough for its decoder to hold the warped prediction."""
     p = CompressionSettings(mode="predictive", pred_block=4, pred_block_uv=4, entropy="ppmd")
     w = p.with_(mode="warp", codebook=1)
     out = [p.with_(tile=(4, 4, 2, 2), codebook=256, ref_spacing=8, ref_quality=95),

@@ -49,7 +49,9 @@ def _describe(s: dict[str, Any]) -> str:
     """``mode UxVxTxS k=K`` plus what sets the mode apart (one line, for the console)."""
     V, U, T, S = s["tile"]
     k = f"k={s['codebook']}" + (f"+{s['codebook2']}" if s["mode"] == "residual" else "")
-    predicts = s["mode"] in ("predictive", "warp")
+    from lightslab.compression import CompressionSettings
+
+    predicts = CompressionSettings.from_dict(s).predicts
     if s["mode"] == "warp":
         k = "no residual"
     extra = f" refs/{s['ref_spacing']} q{s['ref_quality']}" if predicts else ""
