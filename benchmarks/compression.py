@@ -194,6 +194,30 @@ def fetch_many_msps(source: Any, q: np.ndarray, check: bool = True) -> float:
     return _best_msps(lambda: source.fetch_many(q, check=check), len(q))
 
 
+@nb.njit(parallel=True, cache=True)
+def _gather(a: Any, idx: Any) -> Any:
+    n = idx.shape[0]
+    out = np.empty(n, np.uint64)
+    for ch in nb.prange((n + 2047) // 2048):
+        for j in range(ch * 2048, min(n, ch * 2048 + 2048)):
+            out[j] = a[idx[j]]
+    return out
+
+
+def working_set_bytes(source: Any) -> int:
+    """Bytes of the arrays a random fetch of ``source`` may touch (its numba data)."""
+    return int(sum(a.nbytes for a in source.packed_src if isinstance(a, np.ndarray)))
+
+
+def gather_ceiling_msps(nbytes: int, n: int) -> float:
+    """This machine's ceiling for random access into ``nbytes`` of decoded data: one
+    uint64 load per sample at uniform random offsets, on all cores, no address arithmetic
+    (a fetch of such a file cannot beat it). M samples/s."""
+    a = np.ones(max(nbytes // 8, 1), np.uint64)
+    idx = np.random.default_rng(1).integers(0, len(a), n)
+    return _best_msps(lambda: _gather(a, idx), n)
+
+
 def raw_fancy_index_msps(lf: LightField, q: np.ndarray) -> float:
     """The baseline for :func:`fetch_many_msps`: numpy fancy indexing of the raw arrays."""
     arrays = [np.asarray(a) for a in lf.samples]
@@ -445,6 +469,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 src = load_lfz(path)
                 fm = fetch_many_msps(src, q)
                 fm_trusted = fetch_many_msps(src, q, check=False)
+                ws = working_set_bytes(src)
+                ceiling = gather_ceiling_msps(ws, n_q)
                 msps = random_access_msps(src, n_q)
                 msps_mt = random_access_msps(src, n_q, threads)
                 try:
@@ -458,6 +484,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                               "fetch_many_msps": fm, "raw_fancy_index_msps": raw_fm,
                               "fetch_many_unchecked_msps": fm_trusted,
                               "fetch_many_vs_raw": fm / raw_fm,
+                              "working_set_mb": ws / 1e6, "gather_ceiling_msps": ceiling,
+                              "fetch_many_vs_ceiling": fm / ceiling,
                               "random_access_msps": msps,
                               "raw_random_access_msps": raw_msps,
                               "random_access_vs_raw": msps / raw_msps,
@@ -557,10 +585,19 @@ def plot_speed(result: dict[str, Any], path: Path) -> None:
                     ax.plot(xv, yv, m, ms=7, color=f"C{list(marks).index(mode)}")
                     ax.annotate(f"{ratio:.0f}:1", (xv, yv), fontsize=6, xytext=(3, 3),
                                 textcoords="offset points")
+                if col == 1:  # the machine's random-gather ceiling for each file's data
+                    for x in sp:
+                        if x["mode"] == mode and x.get("gather_ceiling_msps"):
+                            ax.plot([x[key], x["gather_ceiling_msps"]], [x["psnr_db"]] * 2,
+                                    ":", lw=0.8, color=f"C{list(marks).index(mode)}")
+                            ax.plot(x["gather_ceiling_msps"], x["psnr_db"], "|", ms=8,
+                                    color=f"C{list(marks).index(mode)}")
                 if pts:
                     ax.plot([], [], m, color=f"C{list(marks).index(mode)}", label=mode)
             ax.axvline(line, color="k", ls="--", lw=1,
                        label="target: at most 1.5x" if col == 0 else "target: 200 M/s")
+            if col == 1:
+                ax.plot([], [], "|:", color="grey", label="ceiling: random loads over the file's data")
             _style(ax, xlabel, "PSNR (dB); labels: compression ratio", ds)
     _save(fig, path)
 
@@ -572,16 +609,19 @@ def print_tables(result: dict[str, Any]) -> None:
     print("\nSpeed (same run, every file; RA = random-access decode, M samples/s: "
           "fetch_many = the batch API on all cores, bounds-checked and with check=False, "
           "against numpy fancy indexing of raw arrays; loop = the renderer's inlined fetch, "
-          "1 and 2 threads, against raw samples through the same loop; render = uvst 512x512 against raw)")
+          "1 and 2 threads, against raw samples through the same loop; render = uvst 512x512 "
+          "against raw; MB = the decoded arrays a fetch reads, ceiling = one random uint64 load "
+          "per sample over that many bytes, same run)")
     print(f"{'data':7} {'file':40} {'PSNR':>6} {'ratio':>6} {'fetch_many':>10} {'unchecked':>9} "
-          f"{'raw np':>7} "
+          f"{'raw np':>7} {'MB':>6} {'ceiling':>7} "
           f"{'loop1':>6} {'loop2':>6} {'raw2':>5} {'render ms':>9} {'raw ms':>7} "
           f"{'vs raw':>6}")
     for s in result["speed"]:
         print(f"{s['dataset']:7} {s['file'][:40]:40} {f(s.get('psnr_db'), '6.2f')} "
               f"{f(s.get('ratio'), '6.1f')} {f(s.get('fetch_many_msps'), '10.0f')} "
               f"{f(s.get('fetch_many_unchecked_msps'), '9.0f')} "
-              f"{f(s.get('raw_fancy_index_msps'), '7.0f')} "
+              f"{f(s.get('raw_fancy_index_msps'), '7.0f')} {f(s.get('working_set_mb'), '6.1f')} "
+              f"{f(s.get('gather_ceiling_msps'), '7.0f')} "
               f"{s['random_access_msps']:6.0f} {s['random_access_msps_mt']:6.0f} "
               f"{s['raw_random_access_msps_mt']:5.0f} {f(s['render_ms'], '9.1f')} "
               f"{f(s['raw_render_ms'], '7.1f')} {f(s['render_vs_raw'], '6.2f')}"

@@ -22,9 +22,11 @@ from lightslab.lightfield import RawSource, _vq
     ("ordered", (2, 2, 2, 2), {}, "fetch_vq_2222"),
     ("ordered", (1, 1, 2, 2), {}, "fetch_vq_1122"),
     ("residual", (2, 2, 2, 2), {}, "fetch_vq_2222"),
-    ("predictive", (2, 2, 2, 2), {}, "fetch_vqpw2222_lanes"),  # warped prediction
+    ("predictive", (2, 2, 2, 2), {}, "fetch_vqpc22_lanes"),  # warped prediction in cells
+    ("predictive", (1, 2, 4, 2), {"phase_step": 2}, "fetch_vqpc_lanes"),
+    ("predictive", (2, 2, 2, 2), {"no_cells": True}, "fetch_vqpw2222_lanes"),
+    ("predictive", (1, 2, 2, 2), {"no_cells": True}, "fetch_vqpw_lanes"),
     ("predictive", (2, 2, 2, 2), {"four_tap": True}, "fetch_vqp1_pow2_lanes"),
-    ("predictive", (1, 2, 2, 2), {"phase_step": 2}, "fetch_vqpw_lanes"),
     ("warp", (2, 2, 2, 2), {"max_disparity": 1.0}, "fetch_pw_lanes"),
 ])
 def test_render_from_lfz_equals_render_from_decompressed(
@@ -38,6 +40,8 @@ def test_render_from_lfz_equals_render_from_decompressed(
     if extra.pop("four_tap", False):  # no memory budget for the warped form
         monkeypatch.setattr(_vq, "WARP_BYTES_PER_SAMPLE", 0)
         monkeypatch.setattr(_vq, "WARP_MIN_BUDGET", 0)
+    if extra.pop("no_cells", False):  # phase images and pointers, without cells
+        monkeypatch.setattr(_vq.VQSource, "_cell_parts", lambda self, warp: None)
     res = compress_lightfield(lf, tmp_path / f"{mode}.lfz",
                               FAST.with_(mode=mode, tile=tile, **extra))
     src = load_lfz(res.path)

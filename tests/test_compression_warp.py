@@ -32,11 +32,15 @@ from lightslab.lightfield import _vq, unpack_rgb
 from lightslab.lightfield._vqpred import shift_tables
 
 
-def _load(path: Path, monkeypatch: Any, warped: bool) -> Any:
-    """``path`` read with the warped form allowed (any size) or refused."""
+def _load(path: Path, monkeypatch: Any, form: str) -> Any:
+    """``path`` read in one decoder form: ``cells`` (the default where it fits), ``warped``
+    (the phase images and block pointers, cells refused) or ``taps`` (the four-tap model,
+    the warped form refused)."""
     with monkeypatch.context() as m:
-        m.setattr(_vq, "WARP_BYTES_PER_SAMPLE", 1 << 40 if warped else 0)
+        m.setattr(_vq, "WARP_BYTES_PER_SAMPLE", 0 if form == "taps" else 1 << 40)
         m.setattr(_vq, "WARP_MIN_BUDGET", 0)
+        if form == "warped":
+            m.setattr(_vq.VQSource, "_cell_parts", lambda self, warp: None)
         src = load_lfz(path)
         src.packed_fetch  # noqa: B018 - builds the numba form under the patched limit
     return src
@@ -59,38 +63,47 @@ def _queries(src: Any, n: int, seed: int = 5) -> np.ndarray:
     return np.stack([k] + [(rng.random(n) * dims[k, j]).astype(np.int64) for j in range(4)], 1)
 
 
+FORMS = ("cells", "warped", "taps")
+
+
 @pytest.mark.parametrize(("mode", "tile", "phase_step", "max_d", "kinds"), [
-    ("predictive", (2, 2, 2, 2), 1, 8.0, ("fetch_vqpw2222", "fetch_vqp1_pow2")),
-    ("predictive", (2, 2, 2, 2), 2, 31.75, ("fetch_vqpw2222", "fetch_vqp1_pow2")),  # far shifts
-    ("predictive", (1, 2, 4, 2), 4, 3.0, ("fetch_vqpw", "fetch_vqp1_pow2")),
-    ("predictive", (1, 3, 3, 2), 2, 3.0, ("fetch_vqp", "fetch_vqp")),  # tables: no warped form
-    ("warp", (2, 2, 2, 2), None, 8.0, ("fetch_pw", "fetch_vqp1_pow2")),
-    ("warp", (1, 3, 3, 2), 1, 2.0, ("fetch_pw", "fetch_vqp")),  # the zero stage is skipped
+    ("predictive", (2, 2, 2, 2), 1, 8.0, ("fetch_vqpc22", "fetch_vqpw2222", "fetch_vqp1_pow2")),
+    ("predictive", (2, 2, 2, 2), 2, 31.75,  # far shifts
+     ("fetch_vqpc22", "fetch_vqpw2222", "fetch_vqp1_pow2")),
+    ("predictive", (4, 4, 2, 2), 1, 4.0, ("fetch_vqpc22", "fetch_vqpw", "fetch_vqp1_pow2")),
+    ("predictive", (1, 2, 4, 2), 4, 3.0, ("fetch_vqpc", "fetch_vqpw", "fetch_vqp1_pow2")),
+    ("predictive", (4, 2, 1, 8), 2, 2.0, ("fetch_vqpc", "fetch_vqpw", "fetch_vqp1_pow2")),
+    ("predictive", (1, 3, 3, 2), 2, 3.0, ("fetch_vqp",) * 3),  # tables: no warped form
+    ("warp", (2, 2, 2, 2), None, 8.0, ("fetch_pw", "fetch_pw", "fetch_vqp1_pow2")),
+    ("warp", (1, 3, 3, 2), 1, 2.0, ("fetch_pw", "fetch_pw", "fetch_vqp")),  # zero stage skipped
 ])
 def test_warped_form_equals_four_tap_model(tmp_path: Path, monkeypatch: Any, mode: str,
                                           tile: Any, phase_step: int | None, max_d: float,
-                                          kinds: tuple[str, str]) -> None:
+                                          kinds: tuple[str, str, str]) -> None:
     lf = synthetic_lf(nv=5, nu=6, nt=13, ns=11, n_slabs=2)  # odd sizes: clamped edges
     s = PRED.with_(mode=mode, tile=tile, ref_spacing=4, pred_block=4, pred_block_uv=2,
                    max_disparity=max_d, phase_step=phase_step)
     res = compress_lightfield(lf, tmp_path / "w.lfz", s)
-    warped = _load(res.path, monkeypatch, True)
-    taps = _load(res.path, monkeypatch, False)
-    assert (warped.packed_fetch.py_func.__name__, taps.packed_fetch.py_func.__name__) == kinds
-    assert warped.prediction.phase_step == s.phase
-    q = _queries(warped, 20_000)
+    srcs = [_load(res.path, monkeypatch, f) for f in FORMS]
+    assert tuple(x.packed_fetch.py_func.__name__ for x in srcs) == kinds
+    assert srcs[0].prediction.phase_step == s.phase
+    q = _queries(srcs[0], 20_000)
     for k in range(2):
-        want = _model(warped, k)
-        assert np.array_equal(warped.decode_slab(k), want)
-        assert np.array_equal(taps.decode_slab(k), want)
-    got = unpack_rgb(warped.fetch_many(q))
-    assert np.array_equal(got, unpack_rgb(taps.fetch_many(q)))
-    assert np.array_equal(got[:50], np.stack([_model(warped, int(r[0]))[tuple(r[1:])]
+        want = _model(srcs[0], k)
+        for src in srcs:
+            assert np.array_equal(src.decode_slab(k), want)
+    got = unpack_rgb(srcs[0].fetch_many(q))
+    for src in srcs[1:]:
+        assert np.array_equal(got, unpack_rgb(src.fetch_many(q)))
+    assert np.array_equal(got[:50], np.stack([_model(srcs[0], int(r[0]))[tuple(r[1:])]
                                               for r in q[:50]]))
-    with pytest.raises(IndexError, match="row 3"):  # random access still refuses outsiders
+    for src in srcs[:2]:  # random access still refuses outsiders, naming the first
         bad = q[:10].copy()
         bad[3, 4] = 11
-        warped.fetch_many(bad)
+        bad[7, 1] = -1
+        with pytest.raises(IndexError, match="row 3"):
+            src.fetch_many(bad)
+    warped = srcs[0]
     if mode == "warp":
         (stage,) = warped.stages
         assert stage.n_codewords == 1 and not stage.codebook.any()
@@ -143,6 +156,24 @@ def test_warped_memory_is_what_is_allocated_and_bounded(tmp_path: Path,
     fits = load_lfz(res.path)
     assert fits.packed_fetch is _vq.fetch_pw
     assert np.array_equal(small.decode_slab(1), fits.decode_slab(1))
+
+
+def test_cells_fit_the_same_budget_or_are_not_built(tmp_path: Path, monkeypatch: Any) -> None:
+    """Cells come on top of the phase images (the pointers are dropped once they are
+    built): a budget that holds the warped form but not the cells reads the warped form."""
+    lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32, n_slabs=2)
+    res = compress_lightfield(lf, tmp_path / "c.lfz", PRED.with_(max_disparity=1.0))
+    src = load_lfz(res.path)
+    ph, ptr, _pw = src.prediction.warp_parts(src.slabs)
+    cells_need = ph.nbytes + 8 * src.n_samples // 4  # one word per view and 2 x 2 st cell
+    assert src.packed_fetch is _vq.fetch_vqpc22 and src.packed_src[0].nbytes == cells_need - ph.nbytes
+    monkeypatch.setattr(_vq, "WARP_BYTES_PER_SAMPLE", 0)
+    for budget, kind in ((cells_need, _vq.fetch_vqpc22), (cells_need - 1, _vq.fetch_vqpw2222),
+                         (ph.nbytes + ptr.nbytes - 1, _vq.fetch_vqp1_pow2)):
+        monkeypatch.setattr(_vq, "WARP_MIN_BUDGET", budget)
+        got = load_lfz(res.path)
+        assert got.packed_fetch is kind
+        assert np.array_equal(got.decode_slab(1), src.decode_slab(1))
 
 
 def _as_version_2(data: bytes, header: dict[str, Any]) -> bytes:

@@ -41,8 +41,12 @@ Numba layout (``numba_src``)
 * predictive VQ (a :class:`~._vqpred.ViewPrediction` plus residual stages): where the
   prediction's warped form (prefiltered phase images and block pointers,
   :meth:`~._vqpred.ViewPrediction.warp_parts`) fits :func:`warp_budget`, one
-  residual stage on power-of-two tiles is read by :func:`fetch_vqpw2222` (2x2x2x2) or
-  :func:`fetch_vqpw` (a pointer, a phase-image pixel, an index and a codeword); an
+  residual stage on power-of-two tiles is read from *cells* (one word per view and small
+  st cell holding both the phase-image pointer and the codeword's base,
+  :meth:`VQSource._cell_parts`) by :func:`fetch_vqpc22` (2 x 2 st cells) or
+  :func:`fetch_vqpc` (a cell, a phase-image pixel and a codeword); where the cells
+  do not fit as well, by :func:`fetch_vqpw2222` (2x2x2x2) or :func:`fetch_vqpw` (a
+  pointer, a phase-image pixel, an index and a codeword); an
   all-zero single stage (the ``warp`` mode: no residual) is skipped by :func:`fetch_pw`
   (a pointer and a pixel). Otherwise the four-tap prediction: the residual stages' data as
   for several stages, then the prediction's arrays; :func:`fetch_vqp1_pow2` (one stage,
@@ -359,6 +363,63 @@ def fetch_vqpw2222(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
     return _lanes_to_packed(fetch_vqpw2222_lanes(src, k, iv, iu, row, col))
 
 
+_M32 = np.uint64(0xFFFFFFFF)
+CELL_BIAS = 256  # residual codeword lanes of the cell form: clipped to +-255, then biased
+
+
+@nb.njit(inline="always", cache=True)
+def _clamp_cell(s: np.uint64) -> np.uint64:
+    """Lanes ``pred + cw + CELL_BIAS`` (each in 1..766) -> ``clamp(pred + cw, 0, 255)``:
+    bit 8 of a lane says ``>= 0``, bit 9 says ``> 255``. Exact because clipping a
+    codeword to +-255 never changes the clamped sum of a prediction in 0..255."""
+    b8 = (s >> np.uint64(8)) & _LANES
+    b9 = (s >> np.uint64(9)) & _LANES
+    return (s & (b8 * np.uint64(0xFF))) | (b9 * np.uint64(0xFF))
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqpc_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
+                     col: int) -> np.uint64:
+    """Predictive VQ, one residual stage on unsheared power-of-two tiles, from *cells*
+    (:meth:`VQSource._cell_parts`): one uint64 per view and st cell holds both the
+    phase-image pointer (low 32 bits) and the residual codeword's base (high 32 bits), so
+    a fetch is three loads (cell, phase pixel, codeword) and a short clamp.
+    ``src = (cell, cb, cm, ph)``, ``cm[k] = (cell_off, NU, NTc, NSc, log2 ct, log2 cs, W,
+    T - 1, log2 S, S - 1)``."""
+    cell, cb, cm, ph = src
+    kk = np.uint64(k)
+    ci = cm[kk, 0] + ((iv * cm[kk, 1] + iu) * cm[kk, 2] + (row >> cm[kk, 4])) * cm[kk, 3] + (
+        col >> cm[kk, 5])
+    w = cell[np.uint64(ci)]
+    p = ph[(w & _M32) + np.uint64(row * cm[kk, 6] + col)]
+    t = (w >> np.uint64(32)) + np.uint64(((row & cm[kk, 7]) << cm[kk, 8]) | (col & cm[kk, 9]))
+    return _clamp_cell(p + cb[t])
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqpc22_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
+                       col: int) -> np.uint64:
+    """:func:`fetch_vqpc_lanes` for 2 x 2 st cells and tiles (the usual 2x2x2x2 and
+    4x4x2x2 residual tiles on blocks of 2 or more st pixels): constant shifts and masks."""
+    cell, cb, cm, ph = src
+    kk = np.uint64(k)
+    ci = cm[kk, 0] + ((iv * cm[kk, 1] + iu) * cm[kk, 2] + (row >> 1)) * cm[kk, 3] + (col >> 1)
+    w = cell[np.uint64(ci)]
+    p = ph[(w & _M32) + np.uint64(row * cm[kk, 6] + col)]
+    return _clamp_cell(p + cb[(w >> np.uint64(32)) + np.uint64(((row & 1) << 1) | (col & 1))])
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqpc22(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
+                 col: int) -> np.uint32:
+    return _lanes_to_packed(fetch_vqpc22_lanes(src, k, iv, iu, row, col))
+
+
+@nb.njit(inline="always", cache=True)
+def fetch_vqpc(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int) -> np.uint32:
+    return _lanes_to_packed(fetch_vqpc_lanes(src, k, iv, iu, row, col))
+
+
 @nb.njit(inline="always", cache=True)
 def fetch_pw_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
                    col: int) -> np.uint64:
@@ -376,7 +437,8 @@ def fetch_pw(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int, col: int)
 # packed fetch -> the same fetch returning lanes, for the kinds whose data is the same
 _LANES_TWIN: dict[Any, Any] = {
     fetch_vqp1_pow2: fetch_vqp1_pow2_lanes, fetch_vqpw: fetch_vqpw_lanes,
-    fetch_vqpw2222: fetch_vqpw2222_lanes, fetch_pw: fetch_pw_lanes,
+    fetch_vqpw2222: fetch_vqpw2222_lanes, fetch_pw: fetch_pw_lanes, fetch_vqpc: fetch_vqpc_lanes,
+    fetch_vqpc22: fetch_vqpc22_lanes,
 }
 
 
@@ -552,6 +614,44 @@ def _fetch_many_warp(idx: Any, cb: Any, meta: Any, ph: Any, ptr: Any, pw: Any, k
     return out
 
 
+@nb.njit(parallel=True, cache=True)
+def _fetch_many_cells(cell: Any, cb: Any, cm: Any, ph: Any, kvurc: Any, dims: Any,
+                      bad: Any) -> Any:
+    """:func:`fetch_vqpc` over many samples, in chunks of tight passes as
+    :func:`_fetch_many_two_loads`: cell addresses with the bounds test, the cell gather,
+    then the phase-pixel and codeword gathers."""
+    n = kvurc.shape[0]
+    out = np.empty(n, dtype=np.uint32)
+    nsl1 = dims.shape[0] - 1
+    for ch in nb.prange((n + _CHUNK - 1) // _CHUNK):
+        lo = ch * _CHUNK
+        m = min(n, lo + _CHUNK) - lo
+        ca = np.empty(_CHUNK, np.uint64)
+        lin = np.empty(_CHUNK, np.uint64)
+        off = np.empty(_CHUNK, np.uint64)
+        flag = np.int64(0)
+        for j in range(m):
+            i = lo + j
+            k, iv, iu, r, c = kvurc[i, 0], kvurc[i, 1], kvurc[i, 2], kvurc[i, 3], kvurc[i, 4]
+            kk = np.uint64(min(max(k, 0), nsl1))
+            flag |= (k | (nsl1 - k) | iv | (dims[kk, 0] - 1 - iv) | iu | (dims[kk, 1] - 1 - iu)
+                     | r | (dims[kk, 2] - 1 - r) | c | (dims[kk, 3] - 1 - c))
+            ca[j] = np.uint64(cm[kk, 0] + ((iv * cm[kk, 1] + iu) * cm[kk, 2] + (r >> cm[kk, 4]))
+                              * cm[kk, 3] + (c >> cm[kk, 5]))
+            lin[j] = np.uint64(r * cm[kk, 6] + c)
+            off[j] = np.uint64(((r & cm[kk, 7]) << cm[kk, 8]) | (c & cm[kk, 9]))
+        if flag < 0:
+            bad[0] = lo
+            continue
+        for j in range(m):
+            w = cell[ca[j]]
+            lin[j] += w & _M32
+            off[j] += w >> np.uint64(32)
+        for j in range(m):
+            out[lo + j] = _lanes_to_packed(_clamp_cell(ph[lin[j]] + cb[off[j]]))
+    return out
+
+
 def _pow2_logs(m4: NDArray[np.int64]) -> NDArray[np.int64] | None:
     strides = [int(m4[1, 0] - m4[0, 0]) if len(m4) > 1 else 1, *map(int, m4[0, 1:4])]
     if all(v > 0 and v & (v - 1) == 0 for v in strides):
@@ -578,6 +678,11 @@ def fetch_many(fetch: Any, src: Any, kvurc: Any, dims: Any, check: bool = True) 
         idx, cb, m4 = src
         two_d = np.zeros(0, np.int64) if fetch is fetch_vq_1122 else None
         out = _fetch_many_two_loads(two_d, _pow2_logs(m4), idx, cb, m4, q, dims, bad)
+        i = -1 if bad[0] < 0 else _first_outside(q[bad[0]:bad[0] + _CHUNK], dims) + int(bad[0])
+    elif fetch is fetch_vqpc or fetch is fetch_vqpc22:
+        bad = np.full(1, -1, np.int64)
+        cell, cb, cm, ph = src
+        out = _fetch_many_cells(cell, cb, cm, ph, q, dims, bad)
         i = -1 if bad[0] < 0 else _first_outside(q[bad[0]:bad[0] + _CHUNK], dims) + int(bad[0])
     elif fetch is fetch_pw or fetch is fetch_vqpw or fetch is fetch_vqpw2222:
         bad = np.full(1, -1, np.int64)
@@ -711,6 +816,10 @@ class VQSource:
             if warp is not None and not self.stages[0].codebook.any():
                 return fetch_pw, warp
             if warp is not None and self._pow2_unsheared and len(self.stages) == 1:
+                cells = self._cell_parts(warp)
+                if cells is not None:
+                    two = bool((cells[2][:, [4, 5, 7, 8, 9]] == 1).all())  # 2 x 2 st
+                    return (fetch_vqpc22 if two else fetch_vqpc), cells
                 f = fetch_vqpw2222 if self.stages[0].tile == (2, 2, 2, 2) else fetch_vqpw
                 return f, (idx, cb.astype(np.int64), self._pow2_meta(meta), *warp)
             pred = self.prediction.numba_parts(self.slabs)
@@ -756,6 +865,53 @@ class VQSource:
         four-tap form is read instead, the same values, slower."""
         assert self.prediction is not None
         return self.prediction.warp_parts(self.slabs, warp_budget(self.n_samples))
+
+    def _cell_parts(self, warp: tuple[Any, ...]) -> tuple[Any, ...] | None:
+        """``(cell, cb, cm, ph)`` read by :func:`fetch_vqpc`, or None where the phase images
+        and the cells together outgrow :func:`warp_budget` (or a codeword base 32 bits).
+
+        A *cell* is ``ct x cs`` st samples of one view, ``ct = min(block_st, T)`` (likewise
+        ``cs``), so both the prediction's block and the residual's tile are constant over
+        it. ``cell[k][iv, iu, rc, sc] = ptr | base << 32``: ``ptr`` the view's phase-image
+        pointer for that block (:meth:`ViewPrediction.warp_parts`), ``base`` the codebook
+        offset of the tile's codeword plus the view's offset inside the tile. ``cb``:
+        codeword lanes clipped to +-255 and biased by :data:`CELL_BIAS`."""
+        assert self.prediction is not None
+        ph, ptr, pw = warp
+        st = self.stages[0]
+        V, U, T, S = st.tile
+        lv, lu, lt, ls = (int(t).bit_length() - 1 for t in st.tile)
+        bst = self.prediction.block_st
+        ct, cs = min(bst, T), min(bst, S)
+        grids = [(s.shape[0], s.shape[1], -(-s.shape[2] // ct), -(-s.shape[3] // cs))
+                 for s in self.slabs]
+        n_cells = sum(int(np.prod(g)) for g in grids)
+        if ph.nbytes + 8 * n_cells > warp_budget(self.n_samples):
+            return None
+        n_tile = V * U * T * S
+        if st.n_codewords * n_tile >= 1 << 32:
+            return None
+        c = np.clip(st.codebook.astype(np.int64), -255, 255) + CELL_BIAS
+        cb = (c[..., 0] | (c[..., 1] << 16) | (c[..., 2] << 32)).astype(np.uint64).reshape(-1)
+        lb = bst.bit_length() - 1
+        cm = np.zeros((len(self.slabs), 10), dtype=np.int64)
+        parts, off = [], 0
+        for k, (slab, (nv, nu, NTc, NSc)) in enumerate(zip(self.slabs, grids, strict=True)):
+            _, _, NTb, NSb = self.prediction.grid_shape(slab)
+            p = ptr[pw[k, 0]:pw[k, 0] + nv * nu * NTb * NSb].reshape(nv, nu, NTb, NSb)
+            rc, sc = np.arange(NTc) * ct, np.arange(NSc) * cs
+            p = p[:, :, (rc >> lb)[:, None], (sc >> lb)[None, :]].astype(np.uint64)
+            iv, iu = np.arange(nv), np.arange(nu)
+            code = st.indices[k].astype(np.int64)[
+                (iv >> lv)[:, None, None, None], (iu >> lu)[None, :, None, None],
+                (rc >> lt)[None, None, :, None], (sc >> ls)[None, None, None, :]]
+            uvo = (((iv & (V - 1))[:, None] << lu) | (iu & (U - 1))[None, :]) << (lt + ls)
+            base = code * n_tile + uvo[:, :, None, None]
+            parts.append((p | (base.astype(np.uint64) << np.uint64(32))).reshape(-1))
+            cm[k] = (off, nu, NTc, NSc, ct.bit_length() - 1, cs.bit_length() - 1, pw[k, 4],
+                     T - 1, ls, S - 1)
+            off += parts[-1].size
+        return np.concatenate(parts), cb, cm, ph
 
     def _tile_strides(self, meta: NDArray[np.int64], tile: Tile) -> NDArray[np.int64]:
         """Per slab ``(idx_offset, tile stride of iv, of iu, of row)`` of stage 1 (the
