@@ -77,9 +77,9 @@ def numpy_prediction(src: Any, k: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize(("tile", "kind", "max_d"), [
-    ((2, 2, 2, 2), "fetch_vqpw2222", 8.0),  # warped prediction (tests/test_compression_warp)
+    ((2, 2, 2, 2), "fetch_vqpc22", 8.0),  # warped prediction in cells (test_compression_warp)
     ((1, 3, 3, 2), "fetch_vqp", 8.0),
-    ((2, 2, 2, 2), "fetch_vqpw2222", 31.75),  # the largest range: shifts far off the image
+    ((2, 2, 2, 2), "fetch_vqpc22", 31.75),  # the largest range: shifts far off the image
 ])
 def test_predictive_decode_matches_model(tmp_path: Path, tile: Any, kind: str,
                                          max_d: float) -> None:
