@@ -558,6 +558,18 @@ def _fetch_many_two_loads(two_d: Any, logs: Any, idx: Any, cb: Any, m4: Any, kvu
     return out
 
 
+@nb.njit(inline="always", cache=True)
+def _sample_at(kvurc: Any, i: int, dims: Any, nsl1: int) -> tuple[Any, ...]:
+    """Row ``i`` of ``kvurc`` as ``(kk, iv, iu, row, col, outside)``: ``kk`` the slab
+    clamped into range (safe to index per-slab metadata with), ``outside`` a word whose
+    sign bit is set when the sample lies outside its slab (branch-free sign tests)."""
+    k, iv, iu, r, c = kvurc[i, 0], kvurc[i, 1], kvurc[i, 2], kvurc[i, 3], kvurc[i, 4]
+    kk = np.uint64(min(max(k, 0), nsl1))
+    outside = (k | (nsl1 - k) | iv | (dims[kk, 0] - 1 - iv) | iu | (dims[kk, 1] - 1 - iu)
+               | r | (dims[kk, 2] - 1 - r) | c | (dims[kk, 3] - 1 - c))
+    return kk, iv, iu, r, c, outside
+
+
 @nb.njit(parallel=True, cache=True)
 def _fetch_many_warp(idx: Any, cb: Any, meta: Any, ph: Any, ptr: Any, pw: Any, kvurc: Any,
                      dims: Any, bad: Any) -> Any:
@@ -578,11 +590,8 @@ def _fetch_many_warp(idx: Any, cb: Any, meta: Any, ph: Any, ptr: Any, pw: Any, k
         ta = np.empty(_CHUNK, np.int64)
         flag = np.int64(0)
         for j in range(m):
-            i = lo + j
-            k, iv, iu, r, c = kvurc[i, 0], kvurc[i, 1], kvurc[i, 2], kvurc[i, 3], kvurc[i, 4]
-            kk = np.uint64(min(max(k, 0), nsl1))
-            flag |= (k | (nsl1 - k) | iv | (dims[kk, 0] - 1 - iv) | iu | (dims[kk, 1] - 1 - iu)
-                     | r | (dims[kk, 2] - 1 - r) | c | (dims[kk, 3] - 1 - c))
+            kk, iv, iu, r, c, outside = _sample_at(kvurc, lo + j, dims, nsl1)
+            flag |= outside
             lb = pw[kk, 5]
             ba[j] = pw[kk, 0] + ((iv * pw[kk, 1] + iu) * pw[kk, 2] + (r >> lb)) * pw[kk, 3] + (
                 c >> lb)
@@ -631,11 +640,8 @@ def _fetch_many_cells(cell: Any, cb: Any, cm: Any, ph: Any, kvurc: Any, dims: An
         off = np.empty(_CHUNK, np.uint64)
         flag = np.int64(0)
         for j in range(m):
-            i = lo + j
-            k, iv, iu, r, c = kvurc[i, 0], kvurc[i, 1], kvurc[i, 2], kvurc[i, 3], kvurc[i, 4]
-            kk = np.uint64(min(max(k, 0), nsl1))
-            flag |= (k | (nsl1 - k) | iv | (dims[kk, 0] - 1 - iv) | iu | (dims[kk, 1] - 1 - iu)
-                     | r | (dims[kk, 2] - 1 - r) | c | (dims[kk, 3] - 1 - c))
+            kk, iv, iu, r, c, outside = _sample_at(kvurc, lo + j, dims, nsl1)
+            flag |= outside
             ca[j] = np.uint64(cm[kk, 0] + ((iv * cm[kk, 1] + iu) * cm[kk, 2] + (r >> cm[kk, 4]))
                               * cm[kk, 3] + (c >> cm[kk, 5]))
             lin[j] = np.uint64(r * cm[kk, 6] + c)
