@@ -211,8 +211,9 @@ def working_set_bytes(source: Any) -> int:
 
 def gather_ceiling_msps(nbytes: int, n: int) -> float:
     """This machine's ceiling for random access into ``nbytes`` of decoded data: one
-    uint64 load per sample at uniform random offsets, on all cores, no address arithmetic
-    (a fetch of such a file cannot beat it). M samples/s."""
+    uint64 load per sample at uniform random offsets, on all cores, no address arithmetic,
+    M samples/s. A fetch that touches all of its data cannot beat it; one whose data sits
+    near the L3 size can, where parts of it (padding) are rarely read."""
     a = np.ones(max(nbytes // 8, 1), np.uint64)
     idx = np.random.default_rng(1).integers(0, len(a), n)
     return _best_msps(lambda: _gather(a, idx), n)
