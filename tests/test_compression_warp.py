@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_compression import synthetic_lf
+from test_compression import make_slab, synthetic_lf
 from test_compression_predictive import (
     PRED,
     _header,
@@ -29,7 +29,7 @@ from lightslab.compression import (
 )
 from lightslab.compression._tiles import crop_grid, tiles_to_grid
 from lightslab.lightfield import _vq, unpack_rgb
-from lightslab.lightfield._vqpred import shift_tables
+from lightslab.lightfield._vqpred import ViewPrediction, shift_tables, warp_lanes
 
 
 def _load(path: Path, monkeypatch: Any, form: str) -> Any:
@@ -165,8 +165,10 @@ def test_cells_fit_the_same_budget_or_are_not_built(tmp_path: Path, monkeypatch:
     res = compress_lightfield(lf, tmp_path / "c.lfz", PRED.with_(max_disparity=1.0))
     src = load_lfz(res.path)
     ph, ptr, _pw = src.prediction.warp_parts(src.slabs)
-    cells_need = ph.nbytes + 8 * src.n_samples // 4  # one word per view and 2 x 2 st cell
-    assert src.packed_fetch is _vq.fetch_vqpc22 and src.packed_src[0].nbytes == cells_need - ph.nbytes
+    cell, cb = src.packed_src[:2]
+    assert src.packed_fetch is _vq.fetch_vqpc22
+    assert cell.nbytes == 8 * src.n_samples // 4  # one word per view and 2 x 2 st cell
+    cells_need = ph.nbytes + cell.nbytes + cb.nbytes  # the codewords count too
     monkeypatch.setattr(_vq, "WARP_BYTES_PER_SAMPLE", 0)
     for budget, kind in ((cells_need, _vq.fetch_vqpc22), (cells_need - 1, _vq.fetch_vqpw2222),
                          (ph.nbytes + ptr.nbytes - 1, _vq.fetch_vqp1_pow2)):
@@ -174,6 +176,71 @@ def test_cells_fit_the_same_budget_or_are_not_built(tmp_path: Path, monkeypatch:
         got = load_lfz(res.path)
         assert got.packed_fetch is kind
         assert np.array_equal(got.decode_slab(1), src.decode_slab(1))
+
+
+@pytest.mark.parametrize(("tile", "kind"), [((2, 2, 2, 2), "fetch_vqpc22"),
+                                            ((1, 2, 4, 2), "fetch_vqpc")])
+def test_cells_that_need_a_clamp_read_private_codewords(tmp_path: Path, monkeypatch: Any,
+                                                         tile: Any, kind: str) -> None:
+    """Cells add prediction and codeword with no clamp; where ``pred + cw`` leaves 0..255
+    (saturated content), the cell reads a private codeword built at load, so every form
+    still gives the clamped model's value."""
+    lf = synthetic_lf(nv=5, nu=6, nt=13, ns=11, n_slabs=2, seed=3)
+    sat = [np.clip((np.asarray(a, np.float64) - 128) * 3 + 128, 0, 255).astype(np.uint8)
+           for a in lf.samples]
+    lf = type(lf)(lf.slabs, sat)
+    s = PRED.with_(tile=tile, codebook=16, ref_spacing=4, pred_block=4, pred_block_uv=2,
+                   max_disparity=2.0)
+    res = compress_lightfield(lf, tmp_path / "s.lfz", s)
+    cells, taps = (_load(res.path, monkeypatch, f) for f in ("cells", "taps"))
+    assert cells.packed_fetch.py_func.__name__ == kind
+    (stage,) = cells.stages
+    cb = cells.packed_src[1]
+    n_shared = stage.n_codewords * stage.tile_samples
+    n_fixed, rest = divmod(cb.size - n_shared, stage.tile[2] * stage.tile[3])
+    assert rest == 0 and 0 < n_fixed < cells.packed_src[0].size  # some cells, not all
+    for k in range(2):
+        want = _model(cells, k)
+        assert (want == 0).mean() > 0.05 and (want == 255).mean() > 0.05
+        assert np.array_equal(cells.decode_slab(k), want)
+    q = _queries(cells, 20_000)
+    assert np.array_equal(cells.fetch_many(q), taps.fetch_many(q))
+
+
+def test_phase_regions_hold_what_blocks_read() -> None:
+    """A far shift in one corner block does not pad every phase image: each (reference,
+    phase) region spans only the rows and columns its blocks read."""
+    nt = ns = 32
+    refs = [np.random.default_rng(0).integers(0, 256, (1, nt, ns, 3), dtype=np.uint8)]
+    n_disp = 129  # up to 16 st pixels per uv step
+    d_zero = (n_disp - 1) // 2
+    ent = np.full((1, 1, nt // 4, ns // 4), d_zero, np.uint16)  # zero shift everywhere
+    ent[0, 0, 0, 0] = d_zero + 63  # but the corner block: 63/4 px per step (15 phases)
+    pv = ViewPrediction(refs, [np.array([[0, 0]], np.int64)], [ent], block_uv=4, block_st=4,
+                        n_disp=n_disp)
+    slab = make_slab(4, 4, ns, nt)
+    pv.validate([slab])
+    ph, ptr, pw = pv.warp_parts([slab])
+    assert pv.warp_nbytes([slab]) == ph.nbytes + ptr.nbytes
+    # the zero-shift image plus one 4-row region per far phase (at the shared width)
+    assert ph.size <= nt * ns + 15 * 4 * ns
+    whole = 16 * (nt + 2 * 48) * (ns + 2 * 48)  # every phase, padded by the largest shift
+    assert ph.size < whole / 10
+    g_col, g_row = (int(g) for g in slab.disparity_signs())
+    for iv, iu, row, col in ((3, 3, 0, 0), (3, 2, 3, 1), (0, 0, 0, 0), (2, 3, 31, 31)):
+        got = warp_lanes(ph, ptr, pw, 0, iv, iu, row, col)
+        e = int(ent[0, 0, row // 4, col // 4]) - d_zero
+        y, x = 4 * row - g_row * e * iv, 4 * col - g_col * e * iu  # quarter pixels
+        ref = refs[0][0].astype(np.int64)
+
+        def at(yy: int, xx: int, ref: Any = ref) -> Any:
+            return ref[min(max(yy, 0), nt - 1), min(max(xx, 0), ns - 1)]
+
+        fy, fx = y & 3, x & 3
+        acc = ((4 - fy) * (4 - fx) * at(y >> 2, x >> 2) + (4 - fy) * fx * at(y >> 2, (x >> 2) + 1)
+               + fy * (4 - fx) * at((y >> 2) + 1, x >> 2) + fy * fx * at((y >> 2) + 1, (x >> 2) + 1))
+        want = (acc + 8) >> 4
+        assert [(int(got) >> s) & 0xFFFF for s in (0, 16, 32)] == want.tolist()
 
 
 def _as_version_2(data: bytes, header: dict[str, Any]) -> bytes:

@@ -44,7 +44,8 @@ Numba layout (``numba_src``)
   residual stage on power-of-two tiles is read from *cells* (one word per view and small
   st cell holding both the phase-image pointer and the codeword's base,
   :meth:`VQSource._cell_parts`) by :func:`fetch_vqpc22` (2 x 2 st cells) or
-  :func:`fetch_vqpc` (a cell, a phase-image pixel and a codeword); where the cells
+  :func:`fetch_vqpc` (a cell, a phase-image pixel and a codeword, added with no clamp:
+  cells that need one read private codewords built at load); where the cells
   do not fit as well, by :func:`fetch_vqpw2222` (2x2x2x2) or :func:`fetch_vqpw` (a
   pointer, a phase-image pixel, an index and a codeword); an
   all-zero single stage (the ``warp`` mode: no residual) is skipped by :func:`fetch_pw`
@@ -364,17 +365,34 @@ def fetch_vqpw2222(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
 
 
 _M32 = np.uint64(0xFFFFFFFF)
-CELL_BIAS = 256  # residual codeword lanes of the cell form: clipped to +-255, then biased
+_CELL_BIAS = np.uint64(256) * _LANES  # 256 in each lane: pred + cw + 256 lies in 1..766
 
 
 @nb.njit(inline="always", cache=True)
 def _clamp_cell(s: np.uint64) -> np.uint64:
-    """Lanes ``pred + cw + CELL_BIAS`` (each in 1..766) -> ``clamp(pred + cw, 0, 255)``:
-    bit 8 of a lane says ``>= 0``, bit 9 says ``> 255``. Exact because clipping a
-    codeword to +-255 never changes the clamped sum of a prediction in 0..255."""
+    """Lanes ``pred + cw + 256`` (each in 1..766) -> ``clamp(pred + cw, 0, 255)``: bit 8
+    of a lane says ``>= 0``, bit 9 says ``> 255``. Used at load, to find and fix the cells
+    that need a clamp (:func:`_cell_fixups`)."""
     b8 = (s >> np.uint64(8)) & _LANES
     b9 = (s >> np.uint64(9)) & _LANES
     return (s & (b8 * np.uint64(0xFF))) | (b9 * np.uint64(0xFF))
+
+
+@nb.njit(inline="always", cache=True)
+def _cell_offset(cm: Any, kk: Any, row: int, col: int) -> np.uint64:
+    """What sample ``(row, col)`` adds to its cell word: the codeword's offset inside the
+    tile's view (high half) and ``row * W + col`` into the phase image (low half). The low
+    half never carries: a phase pointer plus its offset indexes ``ph``, below 2**32. It
+    depends on (row, col) alone, so the renderer's four views share it."""
+    return np.uint64(((((row & cm[kk, 7]) << cm[kk, 8]) | (col & cm[kk, 9])) << 32)
+                     | (row * cm[kk, 6] + col))
+
+
+@nb.njit(inline="always", cache=True)
+def _cell_index(cm: Any, kk: Any, iv: int, iu: int, row: int, col: int) -> np.uint64:
+    # view part and st part apart: the renderer's four views share the st part
+    return np.uint64(cm[kk, 0] + (iv * cm[kk, 1] + iu) * cm[kk, 10]
+                     + ((row >> cm[kk, 4]) * cm[kk, 3] + (col >> cm[kk, 5])))
 
 
 @nb.njit(inline="always", cache=True)
@@ -383,17 +401,16 @@ def fetch_vqpc_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
     """Predictive VQ, one residual stage on unsheared power-of-two tiles, from *cells*
     (:meth:`VQSource._cell_parts`): one uint64 per view and st cell holds both the
     phase-image pointer (low 32 bits) and the residual codeword's base (high 32 bits), so
-    a fetch is three loads (cell, phase pixel, codeword) and a short clamp.
-    ``src = (cell, cb, cm, ph)``, ``cm[k] = (cell_off, NU, NTc, NSc, log2 ct, log2 cs, W,
-    T - 1, log2 S, S - 1)``."""
+    a fetch is three loads (cell, phase pixel, codeword) and two adds, with no clamp:
+    codewords are signed lanes ``r + g * 2**16 + b * 2**32`` (int64 arithmetic), whose sum
+    with a prediction is the sample's lanes exactly wherever ``pred + cw`` stays in 0..255;
+    the few cells where it leaves that range point at private codewords instead, built at
+    load (:func:`_cell_fixups`). ``src = (cell, cb, cm, ph)``, ``cm[k] = (cell_off, NU,
+    NTc, NSc, log2 ct, log2 cs, W, T - 1, log2 S, S - 1, NTc * NSc)``."""
     cell, cb, cm, ph = src
     kk = np.uint64(k)
-    ci = cm[kk, 0] + ((iv * cm[kk, 1] + iu) * cm[kk, 2] + (row >> cm[kk, 4])) * cm[kk, 3] + (
-        col >> cm[kk, 5])
-    w = cell[np.uint64(ci)]
-    p = ph[(w & _M32) + np.uint64(row * cm[kk, 6] + col)]
-    t = (w >> np.uint64(32)) + np.uint64(((row & cm[kk, 7]) << cm[kk, 8]) | (col & cm[kk, 9]))
-    return _clamp_cell(p + cb[t])
+    a = cell[_cell_index(cm, kk, iv, iu, row, col)] + _cell_offset(cm, kk, row, col)
+    return ph[a & _M32] + cb[a >> np.uint64(32)]
 
 
 @nb.njit(inline="always", cache=True)
@@ -403,10 +420,51 @@ def fetch_vqpc22_lanes(src: tuple[Any, ...], k: int, iv: int, iu: int, row: int,
     4x4x2x2 residual tiles on blocks of 2 or more st pixels): constant shifts and masks."""
     cell, cb, cm, ph = src
     kk = np.uint64(k)
-    ci = cm[kk, 0] + ((iv * cm[kk, 1] + iu) * cm[kk, 2] + (row >> 1)) * cm[kk, 3] + (col >> 1)
-    w = cell[np.uint64(ci)]
-    p = ph[(w & _M32) + np.uint64(row * cm[kk, 6] + col)]
-    return _clamp_cell(p + cb[(w >> np.uint64(32)) + np.uint64(((row & 1) << 1) | (col & 1))])
+    ci = cm[kk, 0] + (iv * cm[kk, 1] + iu) * cm[kk, 10] + ((row >> 1) * cm[kk, 3] + (col >> 1))
+    x = np.uint64((((row & 1) << 1 | (col & 1)) << 32) | (row * cm[kk, 6] + col))
+    a = cell[np.uint64(ci)] + x
+    return ph[a & _M32] + cb[a >> np.uint64(32)]
+
+
+@nb.njit(parallel=True, cache=True)
+def _cell_fixups(cell: Any, cb: Any, cm: Any, ph: Any, dims: Any, slot: Any, fix: Any,
+                 n_view: int) -> Any:
+    """The cells some of whose samples need a clamp (``pred + cw`` outside 0..255 in a
+    lane): with ``slot`` empty, a flag per cell; else, for each cell with ``slot[ci] >=
+    0``, its private codeword ``fix[slot * n_view + offset] = clamp(pred + cw) - pred``
+    (signed lanes) for every sample it covers, and the cell pointed at it (the codeword
+    base ``len(cb) + slot * n_view``)."""
+    flag = np.zeros(cell.shape[0] if slot.shape[0] == 0 else 0, np.bool_)
+    base = cb.shape[0]
+    for k in range(dims.shape[0]):
+        nv, nu, nt, ns = dims[k, 0], dims[k, 1], dims[k, 2], dims[k, 3]
+        kk = np.uint64(k)
+        ct, cs = 1 << cm[k, 4], 1 << cm[k, 5]
+        for iv in nb.prange(nv):
+            for iu in range(nu):
+                for rc in range(cm[k, 2]):
+                    for sc in range(cm[k, 3]):
+                        ci = _cell_index(cm, kk, iv, iu, rc * ct, sc * cs)
+                        if slot.shape[0] and slot[ci] < 0:
+                            continue
+                        w = cell[ci]
+                        bad = np.uint64(0)
+                        for r in range(rc * ct, min(nt, rc * ct + ct)):
+                            for c in range(sc * cs, min(ns, sc * cs + cs)):
+                                a = w + _cell_offset(cm, kk, r, c)
+                                pred = ph[a & _M32]
+                                s = pred + cb[a >> np.uint64(32)] + _CELL_BIAS
+                                bad |= (~s >> np.uint64(8)) | (s >> np.uint64(9))
+                                if slot.shape[0]:
+                                    j = slot[ci] * n_view + np.int64(a >> np.uint64(32)) - np.int64(
+                                        w >> np.uint64(32))
+                                    fix[j] = _clamp_cell(s) - pred
+                        if slot.shape[0]:
+                            cell[ci] = (w & _M32) | (np.uint64(base + slot[ci] * n_view)
+                                                     << np.uint64(32))
+                        else:
+                            flag[ci] = (bad & _LANES) != 0
+    return flag
 
 
 @nb.njit(inline="always", cache=True)
@@ -636,25 +694,21 @@ def _fetch_many_cells(cell: Any, cb: Any, cm: Any, ph: Any, kvurc: Any, dims: An
         lo = ch * _CHUNK
         m = min(n, lo + _CHUNK) - lo
         ca = np.empty(_CHUNK, np.uint64)
-        lin = np.empty(_CHUNK, np.uint64)
         off = np.empty(_CHUNK, np.uint64)
         flag = np.int64(0)
         for j in range(m):
             kk, iv, iu, r, c, outside = _sample_at(kvurc, lo + j, dims, nsl1)
             flag |= outside
-            ca[j] = np.uint64(cm[kk, 0] + ((iv * cm[kk, 1] + iu) * cm[kk, 2] + (r >> cm[kk, 4]))
-                              * cm[kk, 3] + (c >> cm[kk, 5]))
-            lin[j] = np.uint64(r * cm[kk, 6] + c)
-            off[j] = np.uint64(((r & cm[kk, 7]) << cm[kk, 8]) | (c & cm[kk, 9]))
+            ca[j] = _cell_index(cm, kk, iv, iu, r, c)
+            off[j] = _cell_offset(cm, kk, r, c)
         if flag < 0:
             bad[0] = lo
             continue
         for j in range(m):
-            w = cell[ca[j]]
-            lin[j] += w & _M32
-            off[j] += w >> np.uint64(32)
+            off[j] += cell[ca[j]]
         for j in range(m):
-            out[lo + j] = _lanes_to_packed(_clamp_cell(ph[lin[j]] + cb[off[j]]))
+            a = off[j]
+            out[lo + j] = _lanes_to_packed(ph[a & _M32] + cb[a >> np.uint64(32)])
     return out
 
 
@@ -881,7 +935,9 @@ class VQSource:
         it. ``cell[k][iv, iu, rc, sc] = ptr | base << 32``: ``ptr`` the view's phase-image
         pointer for that block (:meth:`ViewPrediction.warp_parts`), ``base`` the codebook
         offset of the tile's codeword plus the view's offset inside the tile. ``cb``:
-        codeword lanes clipped to +-255 and biased by :data:`CELL_BIAS`."""
+        codewords as signed lanes (:func:`fetch_vqpc_lanes`) clipped to +-255, then one
+        private codeword per cell that needs a clamp (:func:`_cell_fixups`; few: where
+        content saturates), all counted against the budget."""
         assert self.prediction is not None
         ph, ptr, pw = warp
         st = self.stages[0]
@@ -892,15 +948,15 @@ class VQSource:
         grids = [(s.shape[0], s.shape[1], -(-s.shape[2] // ct), -(-s.shape[3] // cs))
                  for s in self.slabs]
         n_cells = sum(int(np.prod(g)) for g in grids)
-        if ph.nbytes + 8 * n_cells > warp_budget(self.n_samples):
-            return None
+        budget = warp_budget(self.n_samples)
         n_tile = V * U * T * S
-        if st.n_codewords * n_tile >= 1 << 32:
+        if (ph.nbytes + 8 * (n_cells + st.n_codewords * n_tile) > budget
+                or st.n_codewords * n_tile >= 1 << 32 or ph.size >= 1 << 32):
             return None
-        c = np.clip(st.codebook.astype(np.int64), -255, 255) + CELL_BIAS
-        cb = (c[..., 0] | (c[..., 1] << 16) | (c[..., 2] << 32)).astype(np.uint64).reshape(-1)
+        c = np.clip(st.codebook.astype(np.int64), -255, 255)
+        cb = (c[..., 0] + (c[..., 1] << 16) + (c[..., 2] << 32)).reshape(-1).view(np.uint64)
         lb = bst.bit_length() - 1
-        cm = np.zeros((len(self.slabs), 10), dtype=np.int64)
+        cm = np.zeros((len(self.slabs), 11), dtype=np.int64)
         parts, off = [], 0
         for k, (slab, (nv, nu, NTc, NSc)) in enumerate(zip(self.slabs, grids, strict=True)):
             _, _, NTb, NSb = self.prediction.grid_shape(slab)
@@ -915,9 +971,23 @@ class VQSource:
             base = code * n_tile + uvo[:, :, None, None]
             parts.append((p | (base.astype(np.uint64) << np.uint64(32))).reshape(-1))
             cm[k] = (off, nu, NTc, NSc, ct.bit_length() - 1, cs.bit_length() - 1, pw[k, 4],
-                     T - 1, ls, S - 1)
+                     T - 1, ls, S - 1, NTc * NSc)
             off += parts[-1].size
-        return np.concatenate(parts), cb, cm, ph
+        cell = np.concatenate(parts)
+        dims = np.array([s.shape for s in self.slabs], np.int64)
+        none = np.zeros(0, np.int64)
+        flag = _cell_fixups(cell, cb, cm, ph, dims, none, none.view(np.uint64), T * S)
+        n_fix = int(flag.sum())
+        n_cb = cb.size + n_fix * T * S
+        if ph.nbytes + 8 * (n_cells + n_cb) > budget or n_cb >= 1 << 32:
+            return None
+        if n_fix:
+            slot = np.cumsum(flag, dtype=np.int64) - 1
+            slot[~flag] = -1
+            fix = np.zeros(n_fix * T * S, np.uint64)
+            _cell_fixups(cell, cb, cm, ph, dims, slot, fix, T * S)
+            cb = np.concatenate([cb, fix])
+        return cell, cb, cm, ph
 
     def _tile_strides(self, meta: NDArray[np.int64], tile: Tile) -> NDArray[np.int64]:
         """Per slab ``(idx_offset, tile stride of iv, of iu, of row)`` of stage 1 (the

@@ -28,12 +28,14 @@ Warped form (what the renderer and random access read)
 ------------------------------------------------------
 Inside one block a view's shift is constant, so its prediction is one *phase image* (the
 reference bilinearly resampled at one sub-pixel phase) read at a constant integer offset.
-:meth:`ViewPrediction.warp_parts` builds, at load, every phase of every reference
-(edge-padded by ``P`` pixels, enough for the largest shift any entry uses: reading the
-replicated padding gives exactly the clamped model above) and one pointer per view and
-st block, so a prediction is two loads: ``ph[ptr[iv, iu, row >> lb, col >> lb] + row * W +
-col]``. Memory: ``(4 / phase_step)**2`` padded images per reference, 8 bytes a pixel, plus
-4 bytes per view and st block.
+:meth:`ViewPrediction.warp_parts` builds, at load, a *region* of each (reference, phase)
+image that some block reads: the rows and columns those blocks read, positions outside the
+reference clamped to its edge (exactly the clamped model above), all of one slab's regions
+``W`` pixels wide. Plus one pointer per view and st block, so a prediction is two loads:
+``ph[ptr[iv, iu, row >> lb, col >> lb] + row * W + col]``. Memory: 8 bytes per region
+pixel (at most ``(4 / phase_step)**2`` images per reference, usually far smaller than
+whole padded images, since the largest shifts occur in few blocks), plus 4 bytes per view
+and st block.
 """
 
 from __future__ import annotations
@@ -146,9 +148,9 @@ class ViewPrediction:
             pmeta,
         )
 
-    def _block_shifts(self, slab: LightSlab, k: int) -> tuple[Any, Any, Any, int]:
-        """Per view and st block of slab ``k``: the reference, the row and column shifts
-        (quarter pixels), and the padding (pixels) that covers every shift."""
+    def _block_shifts(self, slab: LightSlab, k: int) -> tuple[Any, Any, Any]:
+        """Per view and st block of slab ``k``: the reference and the row and column
+        shifts (quarter pixels)."""
         nv, nu = slab.shape[:2]
         g_col, g_row = slab.disparity_signs()
         rows_t, cols_t = shift_tables(self.n_disp, self.ref_uv[k], nv, nu, g_row, g_col,
@@ -160,59 +162,106 @@ class ViewPrediction:
         e = self.entries[k].astype(np.int64)[iv // bu, iu // bu, np.arange(NTb)[:, None],
                                              np.arange(NSb)[None, :]]
         r, di = e >> 8, e & 0xFF
-        sq_r, sq_c = rows_t[r, di, iv], cols_t[r, di, iu]
-        pad = int(max(np.abs(sq_r).max(), np.abs(sq_c).max())) // QUARTER + 1
-        return r, sq_r, sq_c, pad
+        return r, rows_t[r, di, iv], cols_t[r, di, iu]
+
+    def _warp_layout(self, slab: LightSlab, k: int) -> _WarpLayout:
+        """Which (reference, phase) regions slab ``k``'s blocks read, and where in them."""
+        r, sq_r, sq_c = self._block_shifts(slab, k)
+        nt, ns = slab.shape[2:]
+        n_side = QUARTER // self.phase_step
+        b = self.block_st
+        # pixel (row, col) of a block reads reference pixel (row + fy, col + fx) at phase
+        # ((-sq_r) & 3, (-sq_c) & 3) quarter pixels: fy, fx the whole-pixel parts
+        fy, fx = (-sq_r) >> 2, (-sq_c) >> 2
+        key = r * n_side**2 + (((-sq_r) & 3) // self.phase_step) * n_side + (
+            ((-sq_c) & 3) // self.phase_step)
+        row0 = np.arange(sq_r.shape[2])[:, None] * b
+        col0 = np.arange(sq_r.shape[3])[None, :] * b
+        spans = (fy + row0, fy + np.minimum(row0 + b, nt) - 1, fx + col0,
+                 fx + np.minimum(col0 + b, ns) - 1)
+        pairs, inv = np.unique(key.ravel(), return_inverse=True)
+        y0, y1, x0, x1 = (np.full(len(pairs), lim, np.int64) for lim in (
+            np.iinfo(np.int64).max, np.iinfo(np.int64).min) * 2)
+        np.minimum.at(y0, inv, spans[0].ravel())
+        np.maximum.at(y1, inv, spans[1].ravel())
+        np.minimum.at(x0, inv, spans[2].ravel())
+        np.maximum.at(x1, inv, spans[3].ravel())
+        width = int((x1 - x0).max()) + 1
+        start = np.concatenate([[0], np.cumsum((y1 - y0 + 1) * width)])
+        # offset of block pixel (0, 0) inside this slab's regions; row * W + col is added
+        ptr = (start[inv] + (fy.ravel() - y0[inv]) * width + fx.ravel() - x0[inv]).reshape(
+            r.shape)
+        return _WarpLayout(pairs, y0, y1, x0, width, int(start[-1]), ptr)
 
     def warp_nbytes(self, slabs: list[LightSlab]) -> int:
-        """Bytes :meth:`warp_parts` would allocate (phase images and pointers)."""
-        shifts = [self._block_shifts(slab, k) for k, slab in enumerate(slabs)]
-        return self._warp_nbytes(slabs, [sh[3] for sh in shifts])
-
-    def _warp_nbytes(self, slabs: list[LightSlab], pads: list[int]) -> int:
-        n_ph = (QUARTER // self.phase_step) ** 2
-        total = 0
-        for k, (slab, pad) in enumerate(zip(slabs, pads, strict=True)):
-            nv, nu, nt, ns = slab.shape
-            total += 8 * n_ph * len(self.refs[k]) * (nt + 2 * pad) * (ns + 2 * pad)
-            total += 4 * int(np.prod(self.grid_shape(slab)[2:])) * nv * nu
-        return total
+        """Bytes :meth:`warp_parts` would allocate (phase regions and pointers)."""
+        return _warp_nbytes([self._warp_layout(slab, k) for k, slab in enumerate(slabs)])
 
     def warp_parts(self, slabs: list[LightSlab],
                    budget_bytes: int | None = None) -> tuple[Any, ...] | None:
         """``(ph, ptr, pw)`` read by :func:`warp_lanes` (the module docstring's warped form),
         or None when they would take more than ``budget_bytes`` or outgrow 32-bit pointers.
 
-        ``ph``: every slab's phase images (:func:`phase_images`), flat uint64; ``ptr``: per
-        slab ``(NV, NU, NTb, NSb)`` uint32 offsets into ``ph`` of the pixel ``(0, 0)`` of
-        each view's st block; ``pw[k] = (ptr_off, NU, NTb, NSb, W, log2 block_st)``."""
-        shifts = [self._block_shifts(slab, k) for k, slab in enumerate(slabs)]
-        if budget_bytes is not None and self._warp_nbytes(
-                slabs, [sh[3] for sh in shifts]) > budget_bytes:
+        ``ph``: every slab's phase regions (:func:`phase_region`), flat uint64, after a
+        margin that keeps every pointer non-negative; ``ptr``: per slab ``(NV, NU, NTb,
+        NSb)`` uint32 offsets into ``ph`` of the pixel ``(0, 0)`` of each view's st block;
+        ``pw[k] = (ptr_off, NU, NTb, NSb, W, log2 block_st)``."""
+        layouts = [self._warp_layout(slab, k) for k, slab in enumerate(slabs)]
+        if budget_bytes is not None and _warp_nbytes(layouts) > budget_bytes:
             return None
-        ph_parts, ptr_parts = [], []
+        margin = _margin(layouts)
+        n_ph = margin + sum(lay.size for lay in layouts)
+        if n_ph >= 1 << 32:
+            return None
+        ph = np.zeros(n_ph, np.uint64)
+        ptr_parts = []
         pw = np.zeros((len(slabs), 6), dtype=np.int64)
-        ph_off = ptr_off = 0
+        ph_off, ptr_off = margin, 0
         n_side = QUARTER // self.phase_step
-        for k, slab in enumerate(slabs):
-            nt, ns = slab.shape[2:]
-            r, sq_r, sq_c, pad = shifts[k]
+        for k, (slab, lay) in enumerate(zip(slabs, layouts, strict=True)):
             _, _, NTb, NSb = self.grid_shape(slab)
-            H, W = nt + 2 * pad, ns + 2 * pad
-            # y + 4 pad = 4 row + (4 pad - sq): phase from the low bits, the rest an offset
-            ph_i = (((-sq_r) & 3) // self.phase_step) * n_side + ((-sq_c) & 3) // self.phase_step
-            oy = (QUARTER * pad - sq_r) >> 2
-            ox = (QUARTER * pad - sq_c) >> 2
-            ptr = ph_off + ((r * n_side * n_side + ph_i) * H + oy) * W + ox
-            ph = np.stack([phase_images(ref, pad, self.phase_step) for ref in self.refs[k]])
-            if ph_off + ph.size >= 1 << 32:
-                return None
-            ph_parts.append(ph.reshape(-1))
-            ptr_parts.append(np.ascontiguousarray(ptr, dtype=np.uint32).reshape(-1))
-            pw[k] = (ptr_off, slab.shape[1], NTb, NSb, W, self.block_st.bit_length() - 1)
-            ph_off += ph.size
+            for j, key in enumerate(lay.pairs.tolist()):
+                ref, phase = divmod(key, n_side**2)
+                img = phase_region(self.refs[k][ref], (phase // n_side) * self.phase_step,
+                                   (phase % n_side) * self.phase_step, int(lay.y0[j]),
+                                   int(lay.y1[j]), int(lay.x0[j]), lay.width)
+                ph[ph_off:ph_off + img.size] = img.reshape(-1)
+                ph_off += img.size
+            ptr_parts.append(np.ascontiguousarray(lay.ptr + ph_off - lay.size,
+                                                  dtype=np.uint32).reshape(-1))
+            pw[k] = (ptr_off, slab.shape[1], NTb, NSb, lay.width, self.block_st.bit_length() - 1)
             ptr_off += ptr_parts[-1].size
-        return np.concatenate(ph_parts), np.concatenate(ptr_parts), pw
+        return ph, np.concatenate(ptr_parts), pw
+
+
+@dataclass(frozen=True)
+class _WarpLayout:
+    """One slab's phase regions: ``pairs`` the (reference, phase) keys ``ref * n_phases +
+    phase``, region ``j`` reference rows ``y0[j]..y1[j]`` and columns ``x0[j]`` on, ``width``
+    wide; ``size`` pixels in all; ``ptr`` per view and st block, relative to the slab's
+    first region (negative where a block's pixel (0, 0) lies before it)."""
+
+    pairs: NDArray[np.int64]
+    y0: NDArray[np.int64]
+    y1: NDArray[np.int64]
+    x0: NDArray[np.int64]
+    width: int
+    size: int
+    ptr: NDArray[np.int64]
+
+
+def _margin(layouts: list[_WarpLayout]) -> int:
+    """Pixels before the first region that keep every slab's pointers non-negative."""
+    off, low = 0, 0
+    for lay in layouts:
+        low = min(low, off + int(lay.ptr.min()) if lay.ptr.size else 0)
+        off += lay.size
+    return -low
+
+
+def _warp_nbytes(layouts: list[_WarpLayout]) -> int:
+    return 8 * (_margin(layouts) + sum(lay.size for lay in layouts)) + 4 * sum(
+        lay.ptr.size for lay in layouts)
 
 
 def block_grid_shape(shape: tuple[int, int, int, int], block_uv: int,
@@ -237,22 +286,20 @@ def shift_tables(n_disp: int, ref_uv: NDArray[np.int64], nv: int, nu: int, g_row
     return rows.astype(np.int64), cols.astype(np.int64)
 
 
-def phase_images(ref: NDArray[np.uint8], pad: int, phase_step: int) -> NDArray[np.uint64]:
-    """``(n_ph, NT + 2 pad, NS + 2 pad)`` lanes ``r | g << 16 | b << 32`` (what the renderer
-    blends, so no spreading per fetch): reference ``ref`` (NT, NS, 3)
-    edge-padded by ``pad`` and read bilinearly at every phase ``(fy, fx)`` (quarter pixels,
-    multiples of ``phase_step``; index ``(fy // step) * (4 // step) + fx // step``), rounded
-    exactly as :func:`pred_at` rounds."""
-    p = np.pad(ref, ((pad, pad + 1), (pad, pad + 1), (0, 0)), mode="edge").astype(np.int32)
-    fr = range(0, QUARTER, phase_step)
-    out = np.empty((len(fr) ** 2, ref.shape[0] + 2 * pad, ref.shape[1] + 2 * pad), np.uint64)
-    for a, fy in enumerate(fr):
-        for b, fx in enumerate(fr):
-            top = p[:-1, :-1] * (4 - fx) + p[:-1, 1:] * fx
-            bot = p[1:, :-1] * (4 - fx) + p[1:, 1:] * fx
-            v = ((top * (4 - fy) + bot * fy + 8) >> 4).astype(np.uint64)
-            out[a * len(fr) + b] = v[..., 0] | (v[..., 1] << np.uint64(16)) | (v[..., 2] << np.uint64(32))
-    return out
+def phase_region(ref: NDArray[np.uint8], fy: int, fx: int, y0: int, y1: int, x0: int,
+                 width: int) -> NDArray[np.uint64]:
+    """Rows ``y0..y1`` and columns ``x0..x0 + width - 1`` of reference ``ref`` (NT, NS, 3)
+    read bilinearly at phase ``(fy, fx)`` quarter pixels, as lanes ``r | g << 16 | b << 32``
+    (what the renderer blends, so no spreading per fetch). Positions outside ``ref`` read
+    its edge, rounded exactly as :func:`pred_at` rounds."""
+    nt, ns = ref.shape[:2]
+    rows = np.clip(np.arange(y0, y1 + 2), 0, nt - 1)
+    cols = np.clip(np.arange(x0, x0 + width + 1), 0, ns - 1)
+    p = ref[rows[:, None], cols[None, :]].astype(np.int32)
+    top = p[:-1, :-1] * (4 - fx) + p[:-1, 1:] * fx
+    bot = p[1:, :-1] * (4 - fx) + p[1:, 1:] * fx
+    v = ((top * (4 - fy) + bot * fy + 8) >> 4).astype(np.uint64)
+    return v[..., 0] | (v[..., 1] << np.uint64(16)) | (v[..., 2] << np.uint64(32))
 
 
 @nb.njit(inline="always", cache=True)
