@@ -982,8 +982,8 @@ class VQSource:
         if ph.nbytes + 8 * (n_cells + n_cb) > budget or n_cb >= 1 << 32:
             return None
         if n_fix:
-            slot = np.cumsum(flag, dtype=np.int64) - 1
-            slot[~flag] = -1
+            slot = np.full(flag.size, -1, np.int64)
+            slot[np.flatnonzero(flag)] = np.arange(n_fix)
             fix = np.zeros(n_fix * T * S, np.uint64)
             _cell_fixups(cell, cb, cm, ph, dims, slot, fix, T * S)
             cb = np.concatenate([cb, fix])

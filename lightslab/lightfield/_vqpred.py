@@ -202,7 +202,7 @@ class ViewPrediction:
         """``(ph, ptr, pw)`` read by :func:`warp_lanes` (the module docstring's warped form),
         or None when they would take more than ``budget_bytes`` or outgrow 32-bit pointers.
 
-        ``ph``: every slab's phase regions (:func:`phase_region`), flat uint64, after a
+        ``ph``: every slab's phase regions (:func:`phase_regions`), flat uint64, after a
         margin that keeps every pointer non-negative; ``ptr``: per slab ``(NV, NU, NTb,
         NSb)`` uint32 offsets into ``ph`` of the pixel ``(0, 0)`` of each view's st block;
         ``pw[k] = (ptr_off, NU, NTb, NSb, W, log2 block_st)``."""
@@ -220,13 +220,13 @@ class ViewPrediction:
         n_side = QUARTER // self.phase_step
         for k, (slab, lay) in enumerate(zip(slabs, layouts, strict=True)):
             _, _, NTb, NSb = self.grid_shape(slab)
-            for j, key in enumerate(lay.pairs.tolist()):
-                ref, phase = divmod(key, n_side**2)
-                img = phase_region(self.refs[k][ref], (phase // n_side) * self.phase_step,
-                                   (phase % n_side) * self.phase_step, int(lay.y0[j]),
-                                   int(lay.y1[j]), int(lay.x0[j]), lay.width)
-                ph[ph_off:ph_off + img.size] = img.reshape(-1)
-                ph_off += img.size
+            ref, phase = np.divmod(lay.pairs, n_side**2)
+            start = ph_off + np.concatenate([[0], np.cumsum((lay.y1 - lay.y0 + 1) * lay.width)])
+            regions = np.stack([ref, (phase // n_side) * self.phase_step,
+                                (phase % n_side) * self.phase_step, lay.y0, lay.y1, lay.x0,
+                                start[:-1]], axis=1).astype(np.int64)
+            phase_regions(np.ascontiguousarray(self.refs[k]), regions, lay.width, ph)
+            ph_off += lay.size
             ptr_parts.append(np.ascontiguousarray(lay.ptr + ph_off - lay.size,
                                                   dtype=np.uint32).reshape(-1))
             pw[k] = (ptr_off, slab.shape[1], NTb, NSb, lay.width, self.block_st.bit_length() - 1)
@@ -286,20 +286,29 @@ def shift_tables(n_disp: int, ref_uv: NDArray[np.int64], nv: int, nu: int, g_row
     return rows.astype(np.int64), cols.astype(np.int64)
 
 
-def phase_region(ref: NDArray[np.uint8], fy: int, fx: int, y0: int, y1: int, x0: int,
-                 width: int) -> NDArray[np.uint64]:
-    """Rows ``y0..y1`` and columns ``x0..x0 + width - 1`` of reference ``ref`` (NT, NS, 3)
-    read bilinearly at phase ``(fy, fx)`` quarter pixels, as lanes ``r | g << 16 | b << 32``
-    (what the renderer blends, so no spreading per fetch). Positions outside ``ref`` read
-    its edge, rounded exactly as :func:`pred_at` rounds."""
-    nt, ns = ref.shape[:2]
-    rows = np.clip(np.arange(y0, y1 + 2), 0, nt - 1)
-    cols = np.clip(np.arange(x0, x0 + width + 1), 0, ns - 1)
-    p = ref[rows[:, None], cols[None, :]].astype(np.int32)
-    top = p[:-1, :-1] * (4 - fx) + p[:-1, 1:] * fx
-    bot = p[1:, :-1] * (4 - fx) + p[1:, 1:] * fx
-    v = ((top * (4 - fy) + bot * fy + 8) >> 4).astype(np.uint64)
-    return v[..., 0] | (v[..., 1] << np.uint64(16)) | (v[..., 2] << np.uint64(32))
+@nb.njit(parallel=True, cache=True)
+def phase_regions(refs: Any, regions: Any, width: int, ph: Any) -> None:
+    """Fill ``ph`` with phase regions: region ``j``, ``regions[j] = (ref, fy, fx, y0, y1,
+    x0, offset)``, is reference ``refs[ref]`` (NT, NS, 3) read bilinearly at rows ``y0..y1``
+    and ``width`` columns from ``x0``, plus phase ``(fy, fx)`` quarter pixels, row-major
+    from ``ph[offset]``, as lanes ``r | g << 16 | b << 32`` (what the renderer blends, so
+    no spreading per fetch). Positions outside the reference read its edge, rounded
+    exactly as :func:`pred_at` rounds."""
+    nt, ns = refs.shape[1], refs.shape[2]
+    for j in nb.prange(regions.shape[0]):
+        r, fy, fx, y0, y1, x0, off = regions[j]
+        for i in range(y1 - y0 + 1):
+            ya, yb = min(max(y0 + i, 0), nt - 1), min(max(y0 + i + 1, 0), nt - 1)
+            for c in range(width):
+                xa, xb = min(max(x0 + c, 0), ns - 1), min(max(x0 + c + 1, 0), ns - 1)
+                v = np.uint64(0)
+                for ch in range(3):
+                    top = np.int64(refs[r, ya, xa, ch]) * (4 - fx) + np.int64(
+                        refs[r, ya, xb, ch]) * fx
+                    bot = np.int64(refs[r, yb, xa, ch]) * (4 - fx) + np.int64(
+                        refs[r, yb, xb, ch]) * fx
+                    v |= np.uint64((top * (4 - fy) + bot * fy + 8) >> 4) << np.uint64(16 * ch)
+                ph[off + i * width + c] = v
 
 
 @nb.njit(inline="always", cache=True)
