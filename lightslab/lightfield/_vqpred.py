@@ -191,7 +191,7 @@ class ViewPrediction:
         # offset of block pixel (0, 0) inside this slab's regions; row * W + col is added
         ptr = (start[inv] + (fy.ravel() - y0[inv]) * width + fx.ravel() - x0[inv]).reshape(
             r.shape)
-        return _WarpLayout(pairs, y0, y1, x0, width, int(start[-1]), ptr)
+        return _WarpLayout(pairs, y0, y1, x0, width, start, ptr)
 
     def warp_nbytes(self, slabs: list[LightSlab]) -> int:
         """Bytes :meth:`warp_parts` would allocate (phase regions and pointers)."""
@@ -221,10 +221,9 @@ class ViewPrediction:
         for k, (slab, lay) in enumerate(zip(slabs, layouts, strict=True)):
             _, _, NTb, NSb = self.grid_shape(slab)
             ref, phase = np.divmod(lay.pairs, n_side**2)
-            start = ph_off + np.concatenate([[0], np.cumsum((lay.y1 - lay.y0 + 1) * lay.width)])
             regions = np.stack([ref, (phase // n_side) * self.phase_step,
                                 (phase % n_side) * self.phase_step, lay.y0, lay.y1, lay.x0,
-                                start[:-1]], axis=1).astype(np.int64)
+                                ph_off + lay.start[:-1]], axis=1).astype(np.int64)
             phase_regions(np.ascontiguousarray(self.refs[k]), regions, lay.width, ph)
             ph_off += lay.size
             ptr_parts.append(np.ascontiguousarray(lay.ptr + ph_off - lay.size,
@@ -238,16 +237,21 @@ class ViewPrediction:
 class _WarpLayout:
     """One slab's phase regions: ``pairs`` the (reference, phase) keys ``ref * n_phases +
     phase``, region ``j`` reference rows ``y0[j]..y1[j]`` and columns ``x0[j]`` on, ``width``
-    wide; ``size`` pixels in all; ``ptr`` per view and st block, relative to the slab's
-    first region (negative where a block's pixel (0, 0) lies before it)."""
+    wide, starting at pixel ``start[j]`` (``start[-1]``: the slab's size); ``ptr`` per view
+    and st block, relative to the slab's first region (negative where a block's pixel
+    (0, 0) lies before it)."""
 
     pairs: NDArray[np.int64]
     y0: NDArray[np.int64]
     y1: NDArray[np.int64]
     x0: NDArray[np.int64]
     width: int
-    size: int
+    start: NDArray[np.int64]
     ptr: NDArray[np.int64]
+
+    @property
+    def size(self) -> int:
+        return int(self.start[-1])
 
 
 def _margin(layouts: list[_WarpLayout]) -> int:
