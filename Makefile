@@ -39,6 +39,7 @@ bench: setup ## all benchmarks (each prints its table last), then the accuracy-v
 	$(BIN)/python benchmarks/sim.py --json $(OUT)/bench/sim.json
 	$(BIN)/python benchmarks/calibration.py --sim --json $(OUT)/bench/calibration.json
 	$(BIN)/python benchmarks/compression.py --json $(OUT)/bench/compression.json
+	$(BIN)/python benchmarks/compression_views.py --json $(OUT)/bench/compression_views.json
 	$(BIN)/python benchmarks/drivers.py --json $(OUT)/bench/drivers.json
 	$(BIN)/python benchmarks/report.py --dir $(OUT)/bench
 
