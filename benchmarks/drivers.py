@@ -28,7 +28,7 @@ from pathlib import Path
 
 import serial
 
-from lightslab.cli._rig import open_rig_with_twins
+from lightslab.daemon import open_rig_with_twins
 from lightslab.drivers import (
     DynamixelAxis,
     DynamixelBus,

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lightslab.cli._rig import open_rig_with_twins
+from lightslab.daemon import open_rig_with_twins
 from lightslab.drivers import (
     Axis,
     Camera,

@@ -1,1 +1,112 @@
-"""lightslab.daemon layer."""
+"""The acquisition daemon: recipes, the frozen plan, the engine (the only code that touches
+hardware), the runner (sequence, states, pause points), the SQLite journal, the service and
+its REST API.
+
+Units and frames: joints in SI (m, rad) as the drivers take them; recipe files in mm and
+degrees; slabs and camera poses in mm in the daemon's *world* frame (origin at the object
+centre on the turntable axis, z up along the turntable axis, y from the home camera
+towards the object), which is the simulation's world frame on the sim rig.
+"""
+
+from ._engine import PARK_POSE, Engine, RigEngine, Stopped
+from ._events import EventLog
+from ._journal import Journal
+from ._models import (
+    TERMINAL_SCAN_STATES,
+    DaemonError,
+    DaemonState,
+    DeviceHealth,
+    Event,
+    NotFound,
+    RecipeError,
+    ScanRecord,
+    ScanRequest,
+    Service,
+    StateConflict,
+    Status,
+)
+from ._plan import (
+    Plan,
+    ScanGeometry,
+    Step,
+    StepCosts,
+    build_plan,
+    check_soft_limits,
+    estimate_duration,
+    grid_order,
+    lens_for_rig,
+    trapezoid_s,
+)
+from ._recipe import (
+    AimSpec,
+    CameraSpec,
+    Recipe,
+    ReprojectionSpec,
+    SettleSpec,
+    SlabSpec,
+    load_recipe,
+    parse_recipe,
+    recipe_schema,
+    validate_recipe,
+)
+from ._rigs import DEFAULT_SIM_RIG, TWIN_KINDS, TwinSet, make_plant, open_rig_with_twins, start_twins
+from ._runner import Control, DaemonMachine, KeystoneCache, ScanRunner, StepTimes, transitions_table
+from ._service import DEFAULT_SCENE, DaemonService, dry_run_report, geometry_for, plan_for
+
+__all__ = [
+    "DEFAULT_SCENE",
+    "DEFAULT_SIM_RIG",
+    "PARK_POSE",
+    "TERMINAL_SCAN_STATES",
+    "TWIN_KINDS",
+    "AimSpec",
+    "CameraSpec",
+    "Control",
+    "DaemonError",
+    "DaemonMachine",
+    "DaemonService",
+    "DaemonState",
+    "DeviceHealth",
+    "Engine",
+    "Event",
+    "EventLog",
+    "Journal",
+    "KeystoneCache",
+    "NotFound",
+    "Plan",
+    "Recipe",
+    "RecipeError",
+    "ReprojectionSpec",
+    "RigEngine",
+    "ScanGeometry",
+    "ScanRecord",
+    "ScanRequest",
+    "ScanRunner",
+    "Service",
+    "SettleSpec",
+    "SlabSpec",
+    "StateConflict",
+    "Status",
+    "Step",
+    "StepCosts",
+    "StepTimes",
+    "Stopped",
+    "TwinSet",
+    "build_plan",
+    "check_soft_limits",
+    "dry_run_report",
+    "estimate_duration",
+    "geometry_for",
+    "grid_order",
+    "lens_for_rig",
+    "load_recipe",
+    "make_plant",
+    "open_rig_with_twins",
+    "parse_recipe",
+    "plan_for",
+    "recipe_schema",
+    "start_twins",
+    "transitions_table",
+    "trapezoid_s",
+    "validate_recipe",
+]

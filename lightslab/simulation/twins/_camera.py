@@ -63,13 +63,20 @@ def pattern_renderer(width: int = 160, height: int = 120) -> RenderFn:
 
 def sim_rig_renderer(rig: object, lock: threading.RLock | None = None) -> RenderFn:
     """Render through the simulation's ``SimRig`` (``set_joint_positions`` + ``render``),
-    so frames carry the scene's effects. ``lock`` serialises access to the rig."""
+    so frames carry the scene's effects. ``lock`` serialises access to the rig.
+
+    Random effects (noise, flicker) draw from a generator seeded by the scene's seed and
+    the pose (to 1e-9 SI), so a frame taken at the same pose is the same frame: a scan
+    resumed after a crash captures exactly what an uninterrupted one would have."""
     guard = lock if lock is not None else threading.RLock()
+    seed = int(getattr(getattr(rig, "scene", None), "seed", 0))
 
     def render(pose: Mapping[str, float], exposure_s: float, gain_db: float) -> np.ndarray:
         del exposure_s, gain_db  # the scene's exposure/gain effect owns photometry
+        key = [seed] + [int(round(v * 1e9)) % (1 << 63) for _, v in sorted(pose.items())]
         with guard:
             rig.set_joint_positions(dict(pose))  # type: ignore[attr-defined]
+            rig.rng = np.random.default_rng(key)  # type: ignore[attr-defined]
             return rig.render()  # type: ignore[attr-defined]
 
     return render

@@ -1,0 +1,468 @@
+"""The daemon service: one rig, one journal, one scan at a time. It owns the state
+machine, starts the runner's thread, answers the REST layer (:class:`Service`) with
+immutable snapshots, and resumes interrupted scans on start.
+
+Paths: ``STATE_DIR/journal.sqlite`` (the journal), ``STATE_DIR/token`` (the API token,
+made by the REST layer), ``STATE_DIR/scans/`` (relative recipe outputs). Times: UNIX s.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from lightslab.drivers import DeviceError, RigDevices, load_rig_devices
+from lightslab.lightfield import LightFieldStore
+from lightslab.simulation import load_rig
+
+from ._engine import Engine, RigEngine, Stopped
+from ._events import EventLog
+from ._journal import Journal
+from ._models import (
+    DaemonState,
+    Event,
+    NotFound,
+    RecipeError,
+    ScanRecord,
+    ScanRequest,
+    StateConflict,
+    Status,
+)
+from ._plan import ScanGeometry, Step, build_plan, check_soft_limits, estimate_duration, lens_for_rig
+from ._recipe import Recipe, load_recipe, parse_recipe, validate_recipe
+from ._rigs import DEFAULT_SIM_RIG
+from ._runner import Control, DaemonMachine, ScanRunner, StepTimes
+
+log = logging.getLogger("lightslab.daemon")
+
+DEFAULT_SCENE = DEFAULT_SIM_RIG.parents[1] / "scenes" / "default.yaml"
+RESUMABLE = {DaemonState.INTERRUPTED, DaemonState.FAULTED, DaemonState.ESTOPPED,
+             DaemonState.PAUSED, DaemonState.READY, DaemonState.SCANNING, DaemonState.PAUSING,
+             DaemonState.SUSPENDED, DaemonState.COMPLETING, DaemonState.ABORTING}
+
+
+def geometry_for(rig_path: str | Path, gantry_path: str | Path | None) -> ScanGeometry:
+    if gantry_path is not None:
+        return ScanGeometry.load(gantry_path)
+    return ScanGeometry.nominal(load_rig(rig_path).gantry.standoff_mm)
+
+
+def plan_for(recipe: Recipe, rig_path: str | Path, devices: RigDevices,
+             gantry_path: str | Path | None = None) -> tuple[ScanGeometry, Any]:
+    geometry = geometry_for(rig_path, gantry_path)
+    plan = build_plan(recipe, geometry)
+    check_soft_limits(plan, devices)
+    return geometry, plan
+
+
+def _fmt_step(s: Step) -> str:
+    return (f"step {s.index}: orientation {s.k + 1} ({s.turntable_rad * 57.29577951308232:g} deg), "
+            f"iv {s.iv}, iu {s.iu}: x {s.x_m * 1e3:.1f} mm, y {s.y_m * 1e3:.1f} mm, "
+            f"pan {s.pan_rad * 57.29577951308232:.2f} deg, tilt {s.tilt_rad * 57.29577951308232:.2f} deg")
+
+
+def dry_run_report(recipe_path: Path, rig_path: Path | None = None, out: Path | None = None,
+                   time_scale: float = 1.0, gantry_path: Path | None = None) -> list[str]:
+    """What ``lightslab scan RECIPE --dry-run`` prints: counts, first and last steps, the
+    soft-limit check (raises before anything could move) and ``estimate_duration``."""
+    rig_path = rig_path or DEFAULT_SIM_RIG
+    recipe = load_recipe(recipe_path)
+    devices = load_rig_devices(rig_path)
+    geometry, plan = plan_for(recipe, rig_path, devices, gantry_path)
+    simulated = any(j.port.startswith("twin:") for j in devices.config.joints.values())
+    est = estimate_duration(plan, recipe, devices, time_scale if simulated else 1.0)
+    nu, nv = recipe.uv_samples
+    ns, nt = recipe.st_samples
+    sim_note = f" (simulated, time scale {time_scale:g})" if simulated else ""
+    lines = [
+        f"recipe {recipe_path} ({recipe.name}): {len(recipe.turntable_deg)} orientation(s) x "
+        f"{nu} x {nv} uv x {ns} x {nt} st = {len(plan)} images, {recipe.order} order",
+        f"rig {rig_path}{sim_note}; "
+        f"geometry {geometry.source}",
+        f"output {out or recipe.output}",
+        "first " + _fmt_step(plan.steps[0]),
+        "last  " + _fmt_step(plan.steps[-1]),
+        f"soft limits: all {len(plan)} poses inside the rig's limits",
+        "estimate_duration: " + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in est.items()
+                                          if k != "total_s") + f"; total {est['total_s']:.1f} s",
+    ]
+    return lines
+
+
+class DaemonService:
+    """The daemon (see the module docstring). ``time_scale`` speeds up a sim rig's twins."""
+
+    def __init__(self, rig_path: Path | str, state_dir: Path | str, *, time_scale: float = 1.0,
+                 resume: bool = True, gantry_path: Path | str | None = None,
+                 intrinsics_path: Path | str | None = None,
+                 engine_factory: Any = None) -> None:
+        self.rig_path = Path(rig_path)
+        self.state_dir = Path(state_dir)
+        self.time_scale = time_scale
+        self.auto_resume = resume
+        self.gantry_path = gantry_path
+        self.intrinsics_path = intrinsics_path
+        self.devices = load_rig_devices(self.rig_path)
+        self.rig_cfg = load_rig(self.rig_path)
+        self._engine_factory = engine_factory or (
+            lambda scene: RigEngine(self.rig_path, time_scale=time_scale, scene=scene))
+        self.engine: Engine | None = None
+        self._engine_scene: str | None = None
+        self._lock = threading.RLock()
+        self._thread: threading.Thread | None = None
+        self._control = Control()
+        self._shutdown = threading.Event()
+        self.scan_id: str | None = None
+        self._recipe: Recipe | None = None
+        self._done = 0
+        self._total = 0
+        self._current: Step | None = None
+        self._steps = 0
+        self._plan_estimate_s: float | None = None
+        self._commit_times: deque[float] = deque(maxlen=32)
+        self.last_error: str | None = None
+        self._message = ""
+        self.journal: Journal | None = None
+        self.events: EventLog | None = None
+        self.machine: DaemonMachine | None = None
+        self.timings: list[StepTimes] = []
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        self.state_dir.mkdir(parents=True, exist_ok=True)
+        self.journal = Journal(self.state_dir / "journal.sqlite")
+        j = self.journal
+        self.events = EventLog(first_id=j.last_event_id() + 1,
+                               sink=lambda e: j.append_event(e) if e.kind == "transition" else None)
+        self.machine = DaemonMachine(self._on_transition)
+        unfinished = j.unfinished()
+        for s in unfinished:
+            j.set_state(s.id, DaemonState.INTERRUPTED)
+        latest = unfinished[-1] if unfinished else None
+        scene = None
+        if latest is not None:
+            scene = Recipe.model_validate(latest.recipe).scene
+        try:
+            self._open_engine(scene)
+            self._home("daemon start")
+        except DeviceError as exc:
+            self._fault(exc)
+            return
+        if latest is not None:
+            self._send("found_interrupted", f"{len(unfinished)} interrupted scan(s), "
+                       f"latest {latest.id} at {latest.images_done}/{latest.images_total}")
+            self.scan_id = latest.id
+            self._done, self._total = latest.images_done, latest.images_total
+            if self.auto_resume:
+                self.resume(latest.id)
+
+    def close(self) -> None:
+        """Stop: a running scan is left interrupted (resumed at the next start)."""
+        self._shutdown.set()
+        t = self._thread
+        if t is not None:
+            t.join(timeout=60.0)
+        if self.engine is not None:
+            self.engine.close()
+            self.engine = None
+        if self.journal is not None:
+            self.journal.close()
+
+    def _open_engine(self, scene: str | None) -> bool:
+        """Open the rig (a sim rig's twins show ``scene``); True when newly opened."""
+        simulated = any(j.port.startswith("twin:") for j in self.devices.config.joints.values())
+        want = str(scene or DEFAULT_SCENE) if simulated else None
+        if self.engine is not None and self._engine_scene == want:
+            return False
+        if self.engine is not None:
+            self.engine.close()
+            self.engine = None
+        self.engine = self._engine_factory(want)
+        self._engine_scene = want
+        return True
+
+    def _home(self, cause: str) -> None:
+        assert self.engine is not None
+        self._send("home", cause)
+        self.engine.home()
+        self._send("homed", "all joints homed")
+
+    # -- state machine -----------------------------------------------------------------------
+    def _on_transition(self, event: str, source: str, target: str, cause: str) -> None:
+        log.info("%s -> %s (%s: %s)", source, target, event, cause)
+        self._message = cause
+        if self.events is not None:
+            self.events.append("transition", {"event": event, "source": source, "target": target,
+                                              "cause": cause, "scan_id": self.scan_id})
+            self.events.append("progress", self.status().model_dump(mode="json"))
+
+    def _send(self, event: str, cause: str) -> None:
+        assert self.machine is not None
+        with self._lock:
+            self.machine.send(event, cause=cause)
+
+    def _allowed(self, event: str) -> bool:
+        assert self.machine is not None
+        return any(e.id == event for e in self.machine.allowed_events)
+
+    @property
+    def state(self) -> DaemonState:
+        return self.machine.state if self.machine is not None else DaemonState.IDLE
+
+    # -- Service -------------------------------------------------------------------------------
+    def status(self) -> Status:
+        st = self.state
+        cur = self._current
+        eta, source = self._eta(st)
+        devices = self.engine.health() if self.engine is not None else []
+        return Status(
+            state=st, scan_id=self.scan_id, images_done=self._done, images_total=self._total,
+            eta_s=eta, eta_source=source, last_error=self.last_error, devices=devices,
+            orientation=cur.k + 1 if cur is not None else None,
+            orientations=len(self._recipe.turntable_deg) if self._recipe is not None else 0,
+            grid_index=(cur.iv, cur.iu) if cur is not None else None,
+            step=cur.index if cur is not None else 0, steps=self._total, message=self._message,
+            updated_at=time.time())
+
+    def _eta(self, st: DaemonState) -> tuple[float | None, Any]:
+        if self.scan_id is None or st not in (DaemonState.SCANNING, DaemonState.PAUSING,
+                                              DaemonState.PAUSED, DaemonState.SUSPENDED,
+                                              DaemonState.COMPLETING):
+            return None, None
+        left = max(0, self._total - self._done)
+        times = list(self._commit_times)
+        if len(times) >= 4 and times[-1] > times[0]:
+            return left * (times[-1] - times[0]) / (len(times) - 1), "measured"
+        if self._plan_estimate_s is not None and self._total:
+            return self._plan_estimate_s * left / self._total, "plan"
+        return None, None
+
+    def list_scans(self) -> list[ScanRecord]:
+        assert self.journal is not None
+        return self.journal.scans()
+
+    def get_scan(self, scan_id: str) -> ScanRecord:
+        assert self.journal is not None
+        rec = self.journal.scan(scan_id)
+        if rec is None:
+            raise NotFound(f"no scan {scan_id!r}")
+        return rec
+
+    def events_since(self, last_id: int, timeout_s: float = 0.0) -> list[Event]:
+        assert self.events is not None
+        return self.events.since(last_id, timeout_s)
+
+    def _parse_request(self, req: ScanRequest) -> tuple[Recipe, str | None]:
+        given = [x is not None for x in (req.recipe, req.recipe_yaml)]
+        if sum(given) > 1 or not (any(given) or req.recipe_path):
+            raise RecipeError("give exactly one of recipe, recipe_yaml or recipe_path")
+        if req.recipe is not None:
+            return validate_recipe(req.recipe, "<request body>"), None
+        if req.recipe_yaml is not None:
+            src = req.recipe_path or "<request body>"
+            base = Path(req.recipe_path).resolve().parent if req.recipe_path else None
+            return parse_recipe(req.recipe_yaml, src, base), req.recipe_path
+        assert req.recipe_path is not None
+        return load_recipe(req.recipe_path), str(Path(req.recipe_path).resolve())
+
+    def _output(self, recipe: Recipe, scan_id: str, out: str | None) -> Path:
+        try:
+            p = Path(out) if out else Path(recipe.output.format(name=recipe.name, id=scan_id))
+        except (KeyError, IndexError, ValueError) as exc:
+            raise RecipeError(f"output {recipe.output!r}: only {{name}} and {{id}} may be "
+                              f"replaced ({exc})") from exc
+        return p if p.is_absolute() else (self.state_dir / "scans" / p).resolve()
+
+    def start_scan(self, request: ScanRequest) -> ScanRecord:
+        assert self.journal is not None
+        recipe, recipe_path = self._parse_request(request)
+        with self._lock:
+            if not self._allowed("start"):
+                raise StateConflict(f"cannot start a scan while {self.state.value}")
+            try:
+                geometry, plan = plan_for(recipe, self.rig_path, self.devices, self.gantry_path)
+            except DeviceError as exc:  # a soft limit: nothing has moved
+                raise RecipeError(str(exc)) from exc
+            stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+            scan_id = f"{stamp}-{recipe.name}"
+            n = 2
+            while self.journal.scan(scan_id) is not None:
+                scan_id, n = f"{stamp}-{recipe.name}-{n}", n + 1
+            output = self._output(recipe, scan_id, request.out)
+            meta = {"geometry": geometry.source, "rig": str(self.rig_path),
+                    "time_scale": self.time_scale}
+            try:
+                LightFieldStore.create(output, list(plan.slabs), {
+                    "source": "lightslab daemon scan", "scan_id": scan_id, "recipe": recipe.name,
+                    "units": "mm", "frame": "object (turntable)",
+                    "turntable_deg": list(recipe.turntable_deg),
+                    "geometry": geometry.source}, overwrite=False)
+            except (OSError, ValueError) as exc:
+                raise RecipeError(f"output {output}: {exc}") from exc
+            self.journal.create_scan(scan_id, recipe.name, recipe.model_dump(mode="json"),
+                                     recipe_path, recipe.digest(), str(output), plan.steps, meta)
+            self._launch(scan_id)
+            return self.get_scan(scan_id)
+
+    def _launch(self, scan_id: str) -> None:
+        assert self.journal is not None
+        rec = self.get_scan(scan_id)
+        recipe = Recipe.model_validate(rec.recipe)
+        self.scan_id, self._recipe = scan_id, recipe
+        self._done, self._total = rec.images_done, rec.images_total
+        self._commit_times.clear()
+        self._current = None
+        self._control = Control(shutdown=self._shutdown)
+        self.last_error = None
+        steps = [s for s, _ in self.journal.steps(scan_id)]
+        from ._plan import Plan
+
+        plan = Plan(tuple(steps), ())
+        self._plan_estimate_s = estimate_duration(plan, recipe, self.devices,
+                                                  self.time_scale)["total_s"]
+        self._send("start", f"scan {scan_id}: {rec.images_done}/{rec.images_total} committed")
+        self.journal.set_state(scan_id, DaemonState.SCANNING, started=True)
+        self._thread = threading.Thread(target=self._run, args=(scan_id, recipe, rec.output),
+                                        name=f"scan-{scan_id}", daemon=True)
+        self._thread.start()
+
+    def _run(self, scan_id: str, recipe: Recipe, output: str) -> None:
+        assert self.journal is not None
+        j = self.journal
+        try:
+            if self._open_engine(recipe.scene):  # a sim rig shows the recipe's scene
+                assert self.engine is not None
+                self.engine.home()
+            assert self.engine is not None
+            geometry = geometry_for(self.rig_path, self.gantry_path)
+            lens = lens_for_rig(self.rig_cfg, self.intrinsics_path)
+            store = LightFieldStore.open(output, "r+")
+            runner = ScanRunner(scan_id, recipe, geometry.slab_world(recipe), self.engine, j, store,
+                                geometry, lens, self._control, self._fire, self._on_commit,
+                                self._on_step)
+            outcome = runner.run()
+            if outcome == "done":
+                self._send("complete", "every step committed")
+                store.update_metadata({"complete": True, "keystone_maps_built": runner.cache.built})
+                self.engine.park()
+                j.set_state(scan_id, DaemonState.DONE, finished=True)
+                self._send("finish", f"scan {scan_id} done; gantry parked")
+            elif outcome == "aborted":
+                self.engine.park()
+                j.set_state(scan_id, DaemonState.ABORTED, finished=True)
+                self._send("parked", f"scan {scan_id} aborted; gantry parked")
+            else:
+                j.set_state(scan_id, DaemonState.INTERRUPTED)
+        except Stopped:
+            j.set_state(scan_id, DaemonState.ESTOPPED, "e-stop")
+        except DeviceError as exc:
+            j.set_state(scan_id, DaemonState.FAULTED, str(exc))
+            self._fault(exc)
+        except Exception as exc:  # a bug: keep the traceback, fault the daemon
+            log.exception("scan %s failed", scan_id)
+            j.set_state(scan_id, DaemonState.FAULTED, f"internal error: {exc!r}")
+            self._fault(exc)
+
+    def _fault(self, exc: BaseException) -> None:
+        self.last_error = str(exc)
+        if self.engine is not None:
+            try:
+                self.engine.estop()  # one device failed: stop the others
+            except DeviceError:
+                log.warning("stopping the axes after a fault failed", exc_info=True)
+        if self.state != DaemonState.ESTOPPED and self._allowed("fault"):
+            self._send("fault", f"{exc}; recover with `lightslab reset`, then `lightslab resume`")
+
+    def _fire(self, event: str, cause: str) -> None:
+        if self._allowed(event):
+            self._send(event, cause)
+
+    def _on_step(self, step: Step) -> None:
+        self._current = step
+
+    def _on_commit(self, step: Step, done: int, tm: StepTimes) -> None:
+        self._done = done
+        self._commit_times.append(time.monotonic())
+        self.timings.append(tm)
+        if self.events is not None:
+            self.events.append("progress", self.status().model_dump(mode="json"))
+
+    # -- control ---------------------------------------------------------------------------------
+    def pause(self) -> Status:
+        with self._lock:
+            if not self._allowed("pause"):
+                raise StateConflict(f"nothing to pause while {self.state.value}")
+            self._control.pause.set()
+            self._send("pause", "operator: pause (takes effect at the next step boundary)")
+        return self.status()
+
+    def resume(self, scan_id: str | None = None) -> Status:
+        assert self.journal is not None
+        with self._lock:
+            st = self.state
+            if st == DaemonState.PAUSED and (scan_id is None or scan_id == self.scan_id):
+                self._control.resume.set()
+                self._send("resume", "operator: resume")
+                return self.status()
+            if not self._allowed("start"):
+                raise StateConflict(f"cannot resume while {st.value}"
+                                    + ("; run `lightslab reset` first" if st in (
+                                        DaemonState.FAULTED, DaemonState.ESTOPPED) else ""))
+            if scan_id is None:
+                candidates = [s for s in self.journal.scans() if s.state in RESUMABLE]
+                if not candidates:
+                    raise StateConflict("no interrupted scan to resume")
+                scan_id = candidates[-1].id
+            rec = self.get_scan(scan_id)
+            if rec.state not in RESUMABLE:
+                raise StateConflict(f"scan {scan_id} is {rec.state.value}; nothing to resume")
+            self._launch(scan_id)
+        return self.status()
+
+    def abort(self) -> Status:
+        with self._lock:
+            if not self._allowed("abort"):
+                raise StateConflict(f"nothing to abort while {self.state.value}")
+            self._control.abort.set()
+            self._send("abort", "operator: abort")
+        return self.status()
+
+    def estop(self) -> Status:
+        with self._lock:
+            if self.state == DaemonState.ESTOPPED:
+                return self.status()
+            self._send("estop", "operator: e-stop (every axis stopped; `lightslab reset` to recover)")
+        if self.engine is not None:
+            try:
+                self.engine.estop()
+            except DeviceError as exc:
+                self.last_error = str(exc)
+        return self.status()
+
+    def reset(self) -> Status:
+        with self._lock:
+            if not self._allowed("reset"):
+                raise StateConflict(f"nothing to reset while {self.state.value}")
+            t = self._thread
+        if t is not None:
+            t.join(timeout=30.0)
+        assert self.engine is not None and self.journal is not None
+        self._send("reset", "operator: reset")
+        try:
+            self.engine.reset()
+            self.engine.home()
+        except DeviceError as exc:
+            self._fault(exc)
+            return self.status()
+        self._send("homed", "all joints homed after reset")
+        self.last_error = None
+        if any(s.state in RESUMABLE for s in self.journal.scans()):
+            for s in self.journal.unfinished():
+                self.journal.set_state(s.id, DaemonState.INTERRUPTED)
+            self._send("found_interrupted", "the interrupted scan waits for `lightslab resume`")
+        return self.status()
