@@ -1,14 +1,29 @@
-"""`lightslab demo`: the main job end to end on built-in data, printing where outputs are."""
+"""`lightslab demo`: the main job end to end, printing where the outputs are.
+
+1. A daemon on the simulated rig (wire-protocol twins behind the real drivers) runs
+   ``configs/recipes/demo.yaml``: four orientations, pan/tilt aimed at the object, keystone
+   reprojection into the store, journalled; its REST API is live while it scans.
+2. The scanned slab is compared with the ideal slab of the same recipe (``sim
+   render-slab``): PSNR per slab, printed.
+3. The scan is compressed to ``.lfz``; views and an orbit are rendered from the ``.lfz``.
+4. When the real datasets are found (``LIGHTSLAB_DATA`` or ``../shared/datasets``), Lego
+   Knights is imported, rendered, refocused and compressed; otherwise one line says how
+   to add them.
+"""
 
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from pathlib import Path
 from typing import Annotated, Any
 
+import httpx
+import numpy as np
 import typer
 from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from lightslab.lightfield import open_lightfield
 from lightslab.lightfield.formats import plan_import
@@ -17,54 +32,139 @@ from lightslab.viewer import orbit_cameras, render_camera, render_uv_view, write
 from ._errors import user_errors
 
 console = Console()
+REPO = Path(__file__).resolve().parents[2]
+DEMO_RECIPE = REPO / "configs" / "recipes" / "demo.yaml"
+SIM_RIG = REPO / "configs" / "rigs" / "sim.yaml"
+MIN_PSNR_DB = 32.0
 
 
 def _datasets() -> Path:
     env = os.environ.get("LIGHTSLAB_DATA")
-    return Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "datasets"
+    return Path(env) if env else REPO.parent / "shared" / "datasets"
 
 
 def register(app: typer.Typer) -> None:
     app.command("demo")(demo_cmd)
 
 
-REPO = Path(__file__).resolve().parents[2]
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return float(10.0 * np.log10(255.0**2 / max(mse, 1e-12)))
 
 
-def _simulated_scan(out: Path, frames: int, written: list[Path]) -> None:
-    """The simulated rig: four turntable orientations of the default scene as ideal slabs
-    (the scan), compressed to .lfz, then views and an orbit rendered from the .lfz."""
-    import numpy as np
+def _scan(out: Path, time_scale: float, written: list[Path]) -> Path:
+    """Run demo.yaml through a daemon on the sim rig, driven over its REST API."""
+    from lightslab.daemon import DaemonService, ServerThread, ensure_token
 
-    from lightslab.compression import CompressionSettings, compress_lightfield, load_lfz
-    from lightslab.simulation import SimRig, render_ideal_slab
+    state_dir = out / "daemon-state"
+    store = out / "sim_scan.lf"
+    for p in (state_dir, store):  # the demo's own outputs of an earlier run
+        shutil.rmtree(p, ignore_errors=True)
+    t0 = time.perf_counter()
+    service = DaemonService(SIM_RIG, state_dir, time_scale=time_scale)
+    service.start()
+    token = ensure_token(state_dir)
+    server = ServerThread(service, token, port=0)
+    try:
+        url = server.start()
+        console.print(f"daemon on the simulated rig at {url} (state {state_dir}, time scale "
+                      f"{time_scale:g}); `lightslab status --url {url} --watch` follows it")
+        auth = {"Authorization": f"Bearer {token}"}
+        with httpx.Client(base_url=url, timeout=10.0) as client:
+            r = client.post("/scans", json={"recipe_path": str(DEMO_RECIPE), "out": str(store)},
+                            headers=auth)
+            if r.status_code != 201:
+                raise RuntimeError(f"POST /scans: {r.status_code} {r.text}")
+            scan = r.json()
+            with Progress(TextColumn("[bold]scan[/] {task.fields[state]}"), BarColumn(),
+                          MofNCompleteColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                          console=console, transient=True) as bar:
+                task = bar.add_task("scan", total=scan["images_total"], state="scanning")
+                while True:
+                    st = client.get("/status").json()
+                    bar.update(task, completed=st["images_done"], state=st["state"])
+                    if st["state"] not in ("scanning", "pausing", "completing", "suspended"):
+                        break
+                    time.sleep(0.2)
+            rec = client.get(f"/scans/{scan['id']}").json()
+    finally:
+        server.stop()
+        service.close()
+    if rec["state"] != "done":
+        raise RuntimeError(f"demo scan {rec['id']} ended {rec['state']}: {rec['last_error']}")
+    console.print(f"scanned {rec['images_done']} images ({rec['id']}) -> {store} "
+                  f"in {time.perf_counter() - t0:.1f} s")
+    written += [store, store / "raw", state_dir / "journal.sqlite"]
+    return store
+
+
+def _compare_ideal(store: Path, written: list[Path]) -> Any:
+    from lightslab.simulation import SimRig, load_recipe, recipe_slab_args, render_ideal_slab
 
     t0 = time.perf_counter()
-    rig = SimRig(REPO / "configs" / "scenes" / "default.yaml")
-    store = out / "sim_scan.lf"
-    lf = render_ideal_slab(rig, (8, 8), (128, 128), turntable_deg=(0.0, 90.0, 180.0, 270.0),
-                           out=store, progress=True, overwrite=True)
-    console.print(f"simulated scan: 4 orientations x 8x8 views x 128^2 -> {store} "
-                  f"in {time.perf_counter() - t0:.1f} s")
+    lf = open_lightfield(store)
+    sim = SimRig(REPO / "configs" / "scenes" / "default.yaml", SIM_RIG)
+    try:
+        ideal = render_ideal_slab(sim, **recipe_slab_args(load_recipe(DEMO_RECIPE)))
+    finally:
+        sim.close()
+    psnrs = [_psnr(a, b) for a, b in zip(lf.samples, ideal.samples, strict=True)]
+    worst = min(psnrs)
+    console.print("scanned vs ideal slab (sim render-slab, same recipe): "
+                  + ", ".join(f"{p:.1f}" for p in psnrs) + f" dB per slab "
+                  f"({time.perf_counter() - t0:.1f} s); "
+                  + ("[green]ok[/]" if worst >= MIN_PSNR_DB else
+                     f"[red]below {MIN_PSNR_DB:g} dB[/]"))
+    if worst < MIN_PSNR_DB:
+        raise RuntimeError(f"scanned slab only {worst:.1f} dB against the ideal slab")
+    return lf
+
+
+def _compress_and_view(lf: Any, out: Path, frames: int, written: list[Path]) -> None:
+    from lightslab.compression import CompressionSettings, compress_lightfield, load_lfz
+
     t0 = time.perf_counter()
     lfz = out / "sim_scan.lfz"
     res = compress_lightfield(lf, lfz, CompressionSettings(codebook=1024))
     console.print(f"compressed -> {lfz}: {res.ratio:.0f}:1, {res.psnr_db:.1f} dB, "
                   f"{time.perf_counter() - t0:.1f} s")
     source = load_lfz(lfz)
+    t0 = time.perf_counter()
     cams = orbit_cameras(lf, frames, 256)
     imgs = [render_camera(source, cam, "uvst") for cam in cams]
+    ms = 1e3 * (time.perf_counter() - t0) / max(1, frames)
     gif = out / "sim_orbit_from_lfz.gif"
     write_video(gif, np.stack(imgs), 12.0)
     p = out / "sim_view_from_lfz.png"
     write_image(p, imgs[0])
-    written += [store, lfz, p, gif]
+    nv, nu = lf.slabs[0].shape[:2]
+    q = out / "sim_uv_between_samples_uvst_from_lfz.png"
+    write_image(q, render_uv_view(source, (nv - 1) / 2, (nu - 1) / 2, 0, "uvst"))
+    console.print(f"rendered {frames} orbit frames from the .lfz at {ms:.1f} ms/frame")
+    written += [lfz, p, q, gif]
 
 
-def _lego_predictive(lf: Any, out: Path, written: list[Path]) -> None:
-    """Dense views predict each other: predictive VQ at over 100:1, and a view from it."""
+def _lego(out: Path, frames: int, written: list[Path]) -> None:
     from lightslab.compression import CompressionSettings, compress_lightfield, load_lfz
 
+    src = _datasets() / "lego-knights-17x17"
+    if not src.is_dir():
+        console.print(f"real data: skipped ({src} not found; set LIGHTSLAB_DATA to a folder "
+                      "holding lego-knights-17x17 to add Lego Knights)")
+        return
+    store = out / "lego.lf"
+    t0 = time.perf_counter()
+    plan_import("stanford", src).to_store(store, overwrite=True)
+    lf = open_lightfield(store)
+    console.print(f"imported {src} -> {store} in {time.perf_counter() - t0:.1f} s")
+    for r, c in ((8.0, 8.0), (3.5, 12.25), (12.5, 4.75)):
+        for mode in ("nearest", "uv", "uvst"):
+            p = out / f"lego_uv_{r:g}_{c:g}_{mode}.png"
+            write_image(p, render_uv_view(lf, r, c, 0, mode))
+            written.append(p)
+    p = out / "lego_refocus_aperture5.png"
+    write_image(p, render_uv_view(lf, 8.0, 8.0, 0, "uvst", disparity=-1.0, aperture=5))
+    written.append(p)
     t0 = time.perf_counter()
     lfz = out / "lego_predictive.lfz"
     res = compress_lightfield(lf, lfz, CompressionSettings(
@@ -74,47 +174,29 @@ def _lego_predictive(lf: Any, out: Path, written: list[Path]) -> None:
                   f"{res.psnr_db:.1f} dB, {time.perf_counter() - t0:.1f} s")
     p = out / "lego_uv_3.5_12.25_uvst_from_predictive_lfz.png"
     write_image(p, render_uv_view(load_lfz(lfz), 3.5, 12.25, 0, "uvst"))
-    written += [lfz, p]
+    cams = orbit_cameras(lf, frames, 256)
+    gif = out / "lego_orbit.gif"
+    write_video(gif, np.stack([render_camera(lf, cam, "uvst") for cam in cams]), 12.0)
+    written += [store, lfz, p, gif]
 
 
 def demo_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="output folder")] = Path("out/demo"),
     frames: Annotated[int, typer.Option("--frames", help="orbit frames")] = 24,
+    time_scale: Annotated[float, typer.Option(
+        "--time-scale", help="simulated-time speed-up of the sim rig's twins")] = 20.0,
 ) -> None:
-    """The main job on built-in data: a simulated scan of the default scene (four
-    orientations), compressed, rendered from the .lfz; then Lego Knights
-    (../shared/datasets) imported, novel views, refocus and an orbit."""
+    """The main job: a daemon scans configs/recipes/demo.yaml on the simulated rig
+    (through the drivers and the twins), the scan is checked against the ideal slab,
+    compressed, and rendered from the .lfz; then Lego Knights when the datasets are found."""
     with user_errors():
+        out = out.resolve()
         out.mkdir(parents=True, exist_ok=True)
         written: list[Path] = []
-        _simulated_scan(out, frames, written)
-        src = _datasets() / "lego-knights-17x17"
-        if not src.is_dir():
-            raise FileNotFoundError(f"{src}: Lego Knights dataset not found (set LIGHTSLAB_DATA)")
-        store = out / "lego.lf"
-        t0 = time.perf_counter()
-        plan_import("stanford", src).to_store(store, overwrite=True)
-        lf = open_lightfield(store)
-        console.print(f"imported {src} -> {store} in {time.perf_counter() - t0:.1f} s")
-        for r, c in ((8.0, 8.0), (3.5, 12.25), (12.5, 4.75)):
-            for mode in ("nearest", "uv", "uvst"):
-                p = out / f"lego_uv_{r:g}_{c:g}_{mode}.png"
-                write_image(p, render_uv_view(lf, r, c, 0, mode))
-                written.append(p)
-        p = out / "lego_refocus_aperture5.png"
-        write_image(p, render_uv_view(lf, 8.0, 8.0, 0, "uvst", disparity=-1.0, aperture=5))
-        written.append(p)
-        _lego_predictive(lf, out, written)
-        t0 = time.perf_counter()
-        cams = orbit_cameras(lf, frames, 256)
-        imgs = [render_camera(lf, cam, "uvst") for cam in cams]
-        ms = 1e3 * (time.perf_counter() - t0) / frames
-        gif = out / "lego_orbit.gif"
-        import numpy as np
-
-        write_video(gif, np.stack(imgs), 12.0)
-        written.append(gif)
-        console.print(f"rendered {frames} orbit frames at {ms:.1f} ms/frame (incl. first-call compile)")
+        store = _scan(out, time_scale, written)
+        lf = _compare_ideal(store, written)
+        _compress_and_view(lf, out, frames, written)
+        _lego(out, frames, written)
         console.print("[bold]outputs:[/]")
         for p in written:
             console.print(f"  {p}")

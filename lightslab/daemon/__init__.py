@@ -8,6 +8,7 @@ centre on the turntable axis, z up along the turntable axis, y from the home cam
 towards the object), which is the simulation's world frame on the sim rig.
 """
 
+from ._api import DEFAULT_HOST, DEFAULT_PORT, ServerThread, create_app, ensure_token, run_server
 from ._engine import PARK_POSE, Engine, RigEngine, Stopped
 from ._events import EventLog
 from ._journal import Journal
@@ -54,6 +55,8 @@ from ._runner import Control, DaemonMachine, KeystoneCache, ScanRunner, StepTime
 from ._service import DEFAULT_SCENE, DaemonService, dry_run_report, geometry_for, plan_for
 
 __all__ = [
+    "DEFAULT_HOST",
+    "DEFAULT_PORT",
     "DEFAULT_SCENE",
     "DEFAULT_SIM_RIG",
     "PARK_POSE",
@@ -82,6 +85,7 @@ __all__ = [
     "ScanRecord",
     "ScanRequest",
     "ScanRunner",
+    "ServerThread",
     "Service",
     "SettleSpec",
     "SlabSpec",
@@ -94,7 +98,9 @@ __all__ = [
     "TwinSet",
     "build_plan",
     "check_soft_limits",
+    "create_app",
     "dry_run_report",
+    "ensure_token",
     "estimate_duration",
     "geometry_for",
     "grid_order",
@@ -105,6 +111,7 @@ __all__ = [
     "parse_recipe",
     "plan_for",
     "recipe_schema",
+    "run_server",
     "start_twins",
     "transitions_table",
     "trapezoid_s",

@@ -39,9 +39,12 @@ class _Strict(BaseModel):
 class SlabSpec(_Strict):
     """Slab placement (mm). uv: carriage travel from home; st: through the object centre."""
 
-    uv_x_mm: tuple[float, float] = (-400.0, 400.0)
-    uv_y_mm: tuple[float, float] = (-200.0, 200.0)
-    st_size_mm: tuple[float, float] = Field(default=(250.0, 250.0))
+    uv_x_mm: tuple[float, float] = Field(default=(-400.0, 400.0),
+                                         description="carriage x travel of the uv samples (mm)")
+    uv_y_mm: tuple[float, float] = Field(default=(-200.0, 200.0),
+                                         description="carriage y travel (up) of the uv samples (mm)")
+    st_size_mm: tuple[float, float] = Field(default=(250.0, 250.0),
+                                            description="width, height of the st plane (mm)")
     st_centre_mm: tuple[float, float] = Field(
         default=(0.0, 0.0), description="(x, up) offset of the st centre from the object centre")
 
@@ -65,15 +68,17 @@ class AimSpec(_Strict):
     from every uv sample, as the paper's gantry does; ``fixed``: pan = tilt = 0 (a camera
     that looks straight at the plane; keystone reprojection still applies)."""
 
-    policy: Literal["object_centre", "fixed"] = "object_centre"
-    target_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    policy: Literal["object_centre", "fixed"] = Field(
+        default="object_centre", description="object_centre: aim pan/tilt at target_mm; fixed: 0, 0")
+    target_mm: tuple[float, float, float] = Field(
+        default=(0.0, 0.0, 0.0), description="aim point, world frame (mm)")
 
 
 class CameraSpec(_Strict):
     """Capture settings sent to the camera before the scan."""
 
-    exposure_s: float = Field(default=0.01, gt=0, le=10)
-    gain_db: float = Field(default=0.0, ge=0, le=48)
+    exposure_s: float = Field(default=0.01, gt=0, le=10, description="exposure time (s)")
+    gain_db: float = Field(default=0.0, ge=0, le=48, description="analogue gain (dB)")
     timeout_s: float = Field(default=5.0, gt=0, description="one capture, wall time")
 
 
@@ -82,24 +87,29 @@ class SettleSpec(_Strict):
     file's, or these when given: mm for x/y, degrees for the rotary joints), then
     ``dwell_s`` (simulated time on a sim rig) before the exposure starts."""
 
-    dwell_s: float = Field(default=0.0, ge=0, le=60)
+    dwell_s: float = Field(default=0.0, ge=0, le=60,
+                           description="wait after settling, before the exposure (s)")
     timeout_s: float = Field(default=30.0, gt=0, description="one move, wall time")
-    tolerance_mm: float | None = Field(default=None, gt=0)
-    tolerance_deg: float | None = Field(default=None, gt=0)
+    tolerance_mm: float | None = Field(default=None, gt=0,
+                                       description="x/y read-back tolerance (mm); default: rig file")
+    tolerance_deg: float | None = Field(default=None, gt=0,
+                                        description="rotary read-back tolerance (deg); default: rig file")
 
 
 class ReprojectionSpec(_Strict):
     """Keystone reprojection of each capture onto the st grid (paper section 3.2)."""
 
-    filter: ReprojectionFilter = "area"
-    workers: int = Field(default=2, ge=1, le=32, description="processes overlapping motion")
+    filter: ReprojectionFilter = Field(
+        default="area", description="nearest, bilinear, bicubic, lanczos4 or area")
+    workers: int = Field(default=2, ge=1, le=32, description="worker threads overlapping motion")
 
 
 class Recipe(_Strict):
     """A scan recipe (see the module docstring for units and frames)."""
 
-    name: str = Field(default="scan", pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=64)
-    description: str = ""
+    name: str = Field(default="scan", pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=64,
+                      description="short name: part of the scan id and the default output")
+    description: str = Field(default="", description="free text")
     uv_samples: tuple[int, int] = Field(default=(16, 16), description="NU, NV camera positions")
     st_samples: tuple[int, int] = Field(default=(256, 256), description="NS, NT st samples")
     turntable_deg: list[float] = Field(
@@ -110,7 +120,8 @@ class Recipe(_Strict):
     camera: CameraSpec = CameraSpec()
     settle: SettleSpec = SettleSpec()
     reprojection: ReprojectionSpec = ReprojectionSpec()
-    order: Literal["serpentine", "raster"] = "serpentine"
+    order: Literal["serpentine", "raster"] = Field(
+        default="serpentine", description="serpentine: alternate directions row by row")
     output: str = Field(default="{name}-{id}.lf", description=(
         "store path; {name} and {id} are replaced; relative paths are under the daemon's "
         "STATE_DIR/scans"))
