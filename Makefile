@@ -41,6 +41,7 @@ bench: setup ## all benchmarks (each prints its table last), then the accuracy-v
 	$(BIN)/python benchmarks/compression.py --json $(OUT)/bench/compression.json
 	$(BIN)/python benchmarks/compression_views.py --json $(OUT)/bench/compression_views.json
 	$(BIN)/python benchmarks/drivers.py --json $(OUT)/bench/drivers.json
+	$(BIN)/python benchmarks/scan.py --json $(OUT)/bench/scan.json
 	$(BIN)/python benchmarks/report.py --dir $(OUT)/bench
 
 clean:
