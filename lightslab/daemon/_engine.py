@@ -207,13 +207,21 @@ class RigEngine:
     def estop(self) -> None:
         """Stop every axis at once (bypasses the lock's queue: a stop is sent even while a
         poll is in flight on another bus)."""
-        self._stop.set()
+        self._stop.set()  # the scan thread's polls stop issuing calls at once
+        # A transaction in flight (one poll, a few ms) finishes first, so the stop does not
+        # interleave with it on a shared bus; a call stuck longer than that (a long homing
+        # move, a hung device) must not delay the stop, which then goes out regardless.
+        locked = self._lock.acquire(timeout=0.5)
         errors = []
-        for name, axis in self.rig.axes.items():
-            try:
-                axis.stop()
-            except DeviceError as exc:
-                errors.append(f"{name}: {exc}")
+        try:
+            for name, axis in self.rig.axes.items():
+                try:
+                    axis.stop()
+                except DeviceError as exc:
+                    errors.append(f"{name}: {exc}")
+        finally:
+            if locked:
+                self._lock.release()
         if errors:
             raise DeviceError("rig", "estop_incomplete", "; ".join(errors))
 
