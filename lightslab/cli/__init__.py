@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import typer
 
-from . import _calibrate, _compress, _demo, _formats, _render, _rig, _sim
+from . import _calibrate, _compress, _daemon, _demo, _formats, _render, _rig, _sim
 
 app = typer.Typer(
     name="lightslab",
@@ -16,7 +16,7 @@ app = typer.Typer(
 )
 
 # _sim before _rig: `sim twin` attaches to the `sim` group.
-for _module in (_formats, _render, _compress, _sim, _rig, _calibrate, _demo):
+for _module in (_formats, _render, _compress, _sim, _rig, _calibrate, _demo, _daemon):
     _module.register(app)
 
 
