@@ -150,3 +150,7 @@ class Service(Protocol):
     def events_since(self, last_id: int, timeout_s: float = 0.0) -> list[Event]:
         """Events with id > ``last_id``; waits up to ``timeout_s`` for the first one."""
         ...
+
+    def last_event_id(self) -> int:
+        """The newest event's id (0 before any)."""
+        ...

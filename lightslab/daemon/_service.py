@@ -257,6 +257,10 @@ class DaemonService:
         assert self.events is not None
         return self.events.since(last_id, timeout_s)
 
+    def last_event_id(self) -> int:
+        assert self.events is not None
+        return self.events.last_id
+
     def _parse_request(self, req: ScanRequest) -> tuple[Recipe, str | None]:
         given = [x is not None for x in (req.recipe, req.recipe_yaml)]
         if sum(given) > 1 or not (any(given) or req.recipe_path):
@@ -379,8 +383,12 @@ class DaemonService:
             self._send("fault", f"{exc}; recover with `lightslab reset`, then `lightslab resume`")
 
     def _fire(self, event: str, cause: str) -> None:
-        if self._allowed(event):
-            self._send(event, cause)
+        # Check and send under the lock: pause() sets the runner's flag and then sends
+        # "pause" under it; checking outside could see "scanning" in between, drop the
+        # boundary's paused_at_boundary and leave the daemon in "pausing" for good.
+        with self._lock:
+            if self._allowed(event):
+                self._send(event, cause)
 
     def _on_step(self, step: Step) -> None:
         self._current = step
