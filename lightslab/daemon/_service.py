@@ -46,6 +46,17 @@ RESUMABLE = {DaemonState.INTERRUPTED, DaemonState.FAULTED, DaemonState.ESTOPPED,
              DaemonState.SUSPENDED, DaemonState.COMPLETING, DaemonState.ABORTING}
 
 
+def _finite(obj: Any) -> Any:
+    """JSON has no NaN: an unknown figure (e.g. a nominal geometry's rms) becomes null."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and obj != obj:
+        return None
+    return obj
+
+
 def geometry_for(rig_path: str | Path, gantry_path: str | Path | None) -> ScanGeometry:
     if gantry_path is not None:
         return ScanGeometry.load(gantry_path)
@@ -282,6 +293,13 @@ class DaemonService:
                               f"replaced ({exc})") from exc
         return p if p.is_absolute() else (self.state_dir / "scans" / p).resolve()
 
+    def _lens_meta(self) -> dict[str, Any]:
+        lens = lens_for_rig(self.rig_cfg, self.intrinsics_path)
+        return {"lensmodel": lens.lensmodel, "intrinsics": [float(v) for v in lens.intrinsics],
+                "imagersize": list(lens.imagersize),
+                "source": str(self.intrinsics_path or f"{self.rig_path} camera:"),
+                "convention": "mrcal; pixel (0, 0) is the centre of the top-left pixel"}
+
     def start_scan(self, request: ScanRequest) -> ScanRecord:
         assert self.journal is not None
         recipe, recipe_path = self._parse_request(request)
@@ -305,7 +323,15 @@ class DaemonService:
                     "source": "lightslab daemon scan", "scan_id": scan_id, "recipe": recipe.name,
                     "units": "mm", "frame": "object (turntable)",
                     "turntable_deg": list(recipe.turntable_deg),
-                    "geometry": geometry.source}, overwrite=False)
+                    "geometry": geometry.source,
+                    "gantry": _finite(geometry.gantry.to_yaml_dict()),
+                    "T_world_ref": geometry.T_world_ref.tolist(),
+                    "world_frame": "mm; origin at the object centre on the turntable axis, z up "
+                                   "the axis, y from the home camera towards it",
+                    "lens": self._lens_meta(),
+                    "raw": "raw/ holds each capture (PNG, BGR as the camera gave it) and a "
+                           "JSON sidecar with the joints read back and T_world_cam"},
+                    overwrite=False)
             except (OSError, ValueError) as exc:
                 raise RecipeError(f"output {output}: {exc}") from exc
             self.journal.create_scan(scan_id, recipe.name, recipe.model_dump(mode="json"),
