@@ -56,6 +56,7 @@ from ._keystone import (
     st_to_pixel_homography,
 )
 from ._lens import LensError, LensModel, project_masked
+from ._lensplan import plan_lens_poses
 from ._synthetic import (
     T_from_rt,
     calibration_poses,
@@ -103,6 +104,7 @@ __all__ = [
     "look_at_board",
     "observations_array",
     "plan_gantry_poses",
+    "plan_lens_poses",
     "plot_intrinsics",
     "predict_conditioning",
     "project_masked",

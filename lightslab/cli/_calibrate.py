@@ -207,55 +207,80 @@ def gantry(
 @calibrate_app.command("plan")
 def plan(
     board: Annotated[Path, typer.Option("--board", help="board.yaml")],
-    camera: Annotated[Path, typer.Option(help="lens .cameramodel")],
+    camera: Annotated[Path | None, typer.Option(
+        help="lens .cameramodel (a gantry set needs the fitted lens)")] = None,
+    lens: Annotated[bool, typer.Option(
+        "--lens", help="plan a lens (intrinsics) set instead: the board over the whole "
+        "imager, from a pinhole guess (--camera, else the rig file's camera)")] = False,
+    rig: Annotated[Path | None, typer.Option(
+        help="rig file whose camera is the pinhole guess for --lens")] = None,
     out: Annotated[Path, typer.Option(help="pose list YAML")] = Path("gantry-poses.yaml"),
     n_poses: Annotated[int, typer.Option(help="number of poses")] = 40,
     x_travel_mm: Annotated[tuple[float, float], typer.Option(help="x travel, mm")] = (
-        -500.0,
-        500.0,
+        -400.0,
+        400.0,
     ),
     y_travel_mm: Annotated[tuple[float, float], typer.Option(help="y travel, mm")] = (
-        -250.0,
-        250.0,
+        -200.0,
+        200.0,
     ),
     board_distance_mm: Annotated[float, typer.Option(help="home camera to board, mm")] = 500.0,
 ) -> None:
-    """Propose a well-conditioned gantry calibration pose set for a rig's travel."""
-    from lightslab.calibration import GantryNominal, LensModel, load_board, plan_gantry_poses
+    """Propose a well-conditioned calibration pose set for a rig's travel: a gantry set
+    (needs the fitted lens, --camera) or, with --lens, a lens set (the board in every part
+    of the imager, planned from a pinhole guess). Run it with a calibration recipe."""
+    from lightslab.calibration import (
+        GantryNominal,
+        LensModel,
+        load_board,
+        plan_gantry_poses,
+        plan_lens_poses,
+    )
 
     with user_errors():
         spec = load_board(board)
-        lens = LensModel.from_cameramodel(camera)
         nominal = GantryNominal(turntable_point_mm=(0.0, 0.0, board_distance_mm))
-        p = plan_gantry_poses(
-            spec,
-            lens,
-            x_travel_mm=x_travel_mm,
-            y_travel_mm=y_travel_mm,
-            n_poses=n_poses,
-            nominal=nominal,
-        )
+        predicted: dict[str, float] = {}
+        if lens:
+            if camera is not None:
+                guess = LensModel.from_cameramodel(camera)
+            else:
+                from lightslab.simulation import load_rig
+
+                c = load_rig(rig or Path(__file__).resolve().parents[2] / "configs" / "rigs"
+                             / "sim.yaml").camera
+                guess = LensModel.pinhole(c.fx, c.fy, c.cx_px, c.cy_px, c.width, c.height)
+            poses = plan_lens_poses(spec, guess, x_travel_mm=x_travel_mm,
+                                    y_travel_mm=y_travel_mm, n_poses=n_poses, nominal=nominal)
+        else:
+            if camera is None:
+                raise ValueError("a gantry set needs the fitted lens: give --camera "
+                                 "CAM.cameramodel (or --lens to plan the lens set first)")
+            p = plan_gantry_poses(spec, LensModel.from_cameramodel(camera),
+                                  x_travel_mm=x_travel_mm, y_travel_mm=y_travel_mm,
+                                  n_poses=n_poses, nominal=nominal)
+            poses, predicted = p.poses, p.predicted_sigma
+        prefix = "lens" if lens else "gantry"
         caps = [
             {
-                "image": f"gantry-{i:03d}.png",
+                "image": f"{prefix}-{i:03d}.png",
                 "x_mm": float(r[0]),
                 "y_mm": float(r[1]),
                 "pan_deg": float(np.degrees(r[2])),
                 "tilt_deg": float(np.degrees(r[3])),
                 "turntable_deg": float(np.degrees(r[4])),
             }
-            for i, r in enumerate(p.poses)
+            for i, r in enumerate(poses)
         ]
-        out.write_text(
-            yaml.safe_dump(
-                {"predicted_sigma": p.predicted_sigma, "captures": caps}, sort_keys=False
-            )
-        )
-        console.print(
-            f"wrote {len(caps)} poses to [bold]{out}[/]; predicted σ pan point "
-            f"{p.predicted_sigma['pan_point_mm']:.3f} mm, tilt point "
-            f"{p.predicted_sigma['tilt_point_mm']:.3f} mm at 0.1 px corner noise"
-        )
+        doc: dict[str, object] = {"kind": prefix, "captures": caps}
+        if predicted:
+            doc["predicted_sigma"] = predicted
+        out.write_text(yaml.safe_dump(doc, sort_keys=False))
+        msg = f"wrote {len(caps)} {prefix} poses to [bold]{out}[/]"
+        if predicted:
+            msg += (f"; predicted σ pan point {predicted['pan_point_mm']:.3f} mm, tilt point "
+                    f"{predicted['tilt_point_mm']:.3f} mm at 0.1 px corner noise")
+        console.print(msg)
 
 
 def register(app: typer.Typer) -> None:
