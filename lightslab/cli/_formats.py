@@ -1,4 +1,9 @@
-"""``lightslab import``, ``export`` and ``info``: light field formats and stores."""
+"""``lightslab import``, ``export`` and ``info``: light field formats and stores.
+
+``export`` takes a store path or a daemon scan id (looked up in ``STATE_DIR/journal.sqlite``,
+``--state-dir`` / ``LIGHTSLAB_STATE_DIR``): ``stanford`` and ``lightpack`` write the
+reprojected slabs, ``nerfstudio`` and ``colmap`` the raw captures with their gantry poses
+(object frame, metres; see :func:`lightslab.daemon.export_scan`)."""
 
 from __future__ import annotations
 
@@ -12,6 +17,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from lightslab.daemon import ExportError, export_scan, resolve_scan
 from lightslab.lightfield import LightSlab
 from lightslab.lightfield._store import MANIFEST_NAME, LightFieldStore, open_lightfield
 from lightslab.lightfield.formats import (
@@ -21,12 +27,20 @@ from lightslab.lightfield.formats import (
     write_stanford,
 )
 
+from ._daemon import StateDirOpt, default_state_dir
 from ._errors import user_errors
 
 
 class SourceFormat(StrEnum):
     stanford = "stanford"
     lightpack = "lightpack"
+
+
+class ExportFormat(StrEnum):
+    stanford = "stanford"
+    lightpack = "lightpack"
+    nerfstudio = "nerfstudio"
+    colmap = "colmap"
 
 
 class ImageFormat(StrEnum):
@@ -152,10 +166,21 @@ def register(app: typer.Typer) -> None:
 
     @app.command("export")
     def export_cmd(
-        lf: Annotated[Path, typer.Argument(help="Light field store to export.")],
+        scan: Annotated[
+            str,
+            typer.Argument(
+                metavar="SCAN|LF",
+                help="A daemon scan id (looked up in STATE_DIR's journal) or a light field store.",
+            ),
+        ],
         fmt: Annotated[
-            SourceFormat,
-            typer.Option("--format", "-f", help="Target format: stanford or lightpack."),
+            ExportFormat,
+            typer.Option(
+                "--format",
+                "-f",
+                help="stanford or lightpack (the slabs), nerfstudio or colmap (the raw captures "
+                "with their gantry poses; object frame, metres).",
+            ),
         ],
         out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write into.")],
         image_format: Annotated[
@@ -171,15 +196,32 @@ def register(app: typer.Typer) -> None:
             typer.Option(help="Slab to export (stanford holds one slab)."),
         ] = None,
         overwrite: Annotated[
-            bool, typer.Option("--overwrite", help="Replace existing files in --out.")
+            bool,
+            typer.Option(
+                "--overwrite",
+                help="Replace existing files in --out (nerfstudio, colmap: an earlier export).",
+            ),
         ] = False,
         jpeg_quality: Annotated[int, typer.Option(help="JPEG quality (jpg only).")] = 95,
         progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+        state_dir: StateDirOpt = None,
     ) -> None:
-        """Export a light field store as a Stanford archive folder or a lightpack .lid."""
+        """Export a store or a scan: its slabs (Stanford folder, lightpack .lid) or its raw
+        captures with poses (nerfstudio transforms.json, COLMAP text model)."""
         with user_errors():
+            lf = resolve_scan(scan, state_dir or default_state_dir())
+            if fmt in (ExportFormat.nerfstudio, ExportFormat.colmap):
+                if image_format is not None or slab is not None:
+                    raise ExportError(
+                        f"--image-format and --slab are for stanford and lightpack; {fmt.value} "
+                        "exports the raw PNG captures"
+                    )
+                dataset = "nerfstudio" if fmt is ExportFormat.nerfstudio else "colmap"
+                result = export_scan(lf, out, dataset, overwrite=overwrite, progress=progress)
+                typer.echo(result.summary())
+                return
             field = open_lightfield(lf, verify=True)
-            if fmt is SourceFormat.stanford:
+            if fmt is ExportFormat.stanford:
                 files = write_stanford(
                     field,
                     out,

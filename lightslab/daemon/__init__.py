@@ -11,6 +11,16 @@ towards the object), which is the simulation's world frame on the sim rig.
 from ._api import DEFAULT_HOST, DEFAULT_PORT, ServerThread, create_app, ensure_token, run_server
 from ._engine import PARK_POSE, Engine, RigEngine, Stopped
 from ._events import EventLog
+from ._export import (
+    DATASET_FORMATS,
+    MARKER_NAME,
+    ExportCamera,
+    ExportError,
+    ExportResult,
+    committed_captures,
+    export_scan,
+    resolve_scan,
+)
 from ._journal import Journal
 from ._models import (
     TERMINAL_SCAN_STATES,
@@ -55,10 +65,12 @@ from ._runner import Control, DaemonMachine, KeystoneCache, ScanRunner, StepTime
 from ._service import DEFAULT_SCENE, DaemonService, dry_run_report, geometry_for, plan_for
 
 __all__ = [
+    "DATASET_FORMATS",
     "DEFAULT_HOST",
     "DEFAULT_PORT",
     "DEFAULT_SCENE",
     "DEFAULT_SIM_RIG",
+    "MARKER_NAME",
     "PARK_POSE",
     "TERMINAL_SCAN_STATES",
     "TWIN_KINDS",
@@ -73,6 +85,9 @@ __all__ = [
     "Engine",
     "Event",
     "EventLog",
+    "ExportCamera",
+    "ExportError",
+    "ExportResult",
     "Journal",
     "KeystoneCache",
     "NotFound",
@@ -98,10 +113,12 @@ __all__ = [
     "TwinSet",
     "build_plan",
     "check_soft_limits",
+    "committed_captures",
     "create_app",
     "dry_run_report",
     "ensure_token",
     "estimate_duration",
+    "export_scan",
     "geometry_for",
     "grid_order",
     "lens_for_rig",
@@ -111,6 +128,7 @@ __all__ = [
     "parse_recipe",
     "plan_for",
     "recipe_schema",
+    "resolve_scan",
     "run_server",
     "start_twins",
     "transitions_table",

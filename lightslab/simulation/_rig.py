@@ -86,6 +86,20 @@ def camera_from_view(view: ViewSpec, length_scale: float = 1.0 / MM) -> PinholeC
     return PinholeCamera(view.fx, view.fy, view.cx, view.cy, view.width, view.height, T)
 
 
+def _release_gl_context() -> None:
+    """Unbind this thread's EGL context. A context is current in at most one thread, and
+    MuJoCo's renderer leaves it bound to the thread that rendered last, so a rig rendered
+    from a scan thread could neither be closed from the main thread nor used by the next
+    scan's thread (EGL_BAD_ACCESS). Renders make it current again as they start."""
+    if os.environ.get("MUJOCO_GL") != "egl":
+        return
+    from mujoco import egl
+
+    if egl.EGL_DISPLAY is not None:
+        egl.EGL.eglMakeCurrent(egl.EGL_DISPLAY, egl.EGL.EGL_NO_SURFACE, egl.EGL.EGL_NO_SURFACE,
+                               egl.EGL.EGL_NO_CONTEXT)
+
+
 class SimRig:
     """The simulated gantry, turntable, object and lights (see the module docstring)."""
 
@@ -306,6 +320,7 @@ class SimRig:
                 raise ValueError(f"frame {width}x{height} exceeds the offscreen buffer "
                                  f"({self.max_frame_px}); build SimRig(max_frame_px=...)")
             r = mujoco.Renderer(self.model, height=height, width=width)
+            _release_gl_context()
             self._renderers[key] = r
         return r
 
@@ -320,7 +335,10 @@ class SimRig:
         d.cam_xmat[cid] = (np.asarray(view.R_world_cv) @ CV_FROM_MJ).reshape(9)
         r = self._renderer(view.width, view.height)
         r.update_scene(d, camera=cid)
-        return r.render()
+        try:
+            return r.render()
+        finally:
+            _release_gl_context()
 
     def render(self, camera: str | PinholeCamera = "rig_cam") -> U8:
         """A frame from the rig camera or from any ``PinholeCamera`` (mm), with the

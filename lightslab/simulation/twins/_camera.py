@@ -73,7 +73,7 @@ def sim_rig_renderer(rig: object, lock: threading.RLock | None = None) -> Render
 
     def render(pose: Mapping[str, float], exposure_s: float, gain_db: float) -> np.ndarray:
         del exposure_s, gain_db  # the scene's exposure/gain effect owns photometry
-        key = [seed] + [int(round(v * 1e9)) % (1 << 63) for _, v in sorted(pose.items())]
+        key = [seed] + [round(v * 1e9) % (1 << 63) for _, v in sorted(pose.items())]
         with guard:
             rig.set_joint_positions(dict(pose))  # type: ignore[attr-defined]
             rig.rng = np.random.default_rng(key)  # type: ignore[attr-defined]
