@@ -4,6 +4,7 @@ compares them with the file."""
 
 from __future__ import annotations
 
+import typing
 from typing import Any
 
 from pydantic import BaseModel
@@ -22,6 +23,8 @@ def state_diagram_mermaid() -> str:
 
 
 def _default(field: Any) -> str:
+    if field.is_required():
+        return "required"
     if field.default_factory is not None:
         return repr(field.default_factory())
     d = field.default
@@ -38,7 +41,12 @@ def recipe_reference() -> str:
         for name, f in model.model_fields.items():
             ann = f.annotation
             key = f"{prefix}{name}"
-            if isinstance(ann, type) and issubclass(ann, BaseModel):
+            inner = [a for a in typing.get_args(ann) if isinstance(a, type) and issubclass(a, BaseModel)]
+            if inner:  # an optional section: document its keys too
+                doc = (inner[0].__doc__ or "").strip().splitlines()[0]
+                rows.append(f"| `{key}` | `None` | {doc} |")
+                walk(inner[0], f"{key}.")
+            elif isinstance(ann, type) and issubclass(ann, BaseModel):
                 doc = (ann.__doc__ or "").strip().splitlines()[0]
                 rows.append(f"| `{key}` | (section) | {doc} |")
                 walk(ann, f"{key}.")

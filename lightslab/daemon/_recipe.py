@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ._models import RecipeError
 
@@ -104,9 +104,34 @@ class ReprojectionSpec(_Strict):
     workers: int = Field(default=2, ge=1, le=32, description="worker threads overlapping motion")
 
 
+class CalibrationSpec(_Strict):
+    """Section of a ``kind: calibration`` recipe: the board, the pose sets, the lens model.
+
+    The lens set (planned from the rig's camera as a pinhole guess, or ``lens_poses`` from ``lightslab calibrate plan --lens``), the lens fit, then
+    the gantry set (planned with the fitted lens, or ``gantry_poses``) and the gantry fit.
+    ``lens``: an existing ``.cameramodel`` skips the lens set. Paths are relative to the
+    recipe file; lengths in mm."""
+
+    board: str = Field(description="board.yaml of the board on the turntable")
+    lens: str | None = Field(default=None, description="a fitted .cameramodel: no lens set")
+    lens_poses: str | None = Field(default=None, description="lens pose file (calibrate plan --lens)")
+    n_lens_poses: int = Field(default=30, ge=6, le=500, description="lens poses to plan")
+    lens_model: str = Field(default="opencv8", description="mrcal model: opencv8, splined, ...")
+    gantry_poses: str | None = Field(default=None, description="gantry pose file (calibrate plan)")
+    n_gantry_poses: int = Field(default=30, ge=8, le=500, description="gantry poses to plan")
+    x_travel_mm: tuple[float, float] = Field(default=(-400.0, 400.0),
+                                             description="carriage x range of the poses (mm)")
+    y_travel_mm: tuple[float, float] = Field(default=(-200.0, 200.0),
+                                             description="carriage y range of the poses (mm)")
+    seed: int = Field(default=0, description="pose planner seed")
+
+
 class Recipe(_Strict):
     """A scan recipe (see the module docstring for units and frames)."""
 
+    kind: Literal["light_field", "calibration"] = Field(
+        default="light_field", description="light_field: a scan into a store; calibration: "
+        "board poses, then the lens and gantry fits")
     name: str = Field(default="scan", pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=64,
                       description="short name: part of the scan id and the default output")
     description: str = Field(default="", description="free text")
@@ -128,6 +153,15 @@ class Recipe(_Strict):
     scene: str | None = Field(default=None, description=(
         "simulated rigs: the scene the twins show (relative to the recipe file)"))
     keep_raw: bool = Field(default=True, description="keep raw captures with sidecars")
+    calibration: CalibrationSpec | None = Field(default=None, description="kind: calibration")
+
+    @model_validator(mode="after")
+    def _kind(self) -> Recipe:
+        if self.kind == "calibration" and self.calibration is None:
+            raise ValueError("kind: calibration needs a calibration: section (board: ...)")
+        if self.kind == "light_field" and self.calibration is not None:
+            raise ValueError("a calibration: section needs kind: calibration")
+        return self
 
     @field_validator("uv_samples")
     @classmethod
@@ -203,8 +237,19 @@ def parse_recipe(text: str, source: str = "<recipe>",
     if not isinstance(data, dict):
         raise RecipeError(f"{source}:1:1: a recipe is a mapping of keys, got {type(data).__name__}")
     recipe = validate_recipe(data, source, node)
-    if recipe.scene is not None and base_dir is not None and not Path(recipe.scene).is_absolute():
-        recipe = recipe.model_copy(update={"scene": str((base_dir / recipe.scene).resolve())})
+    if base_dir is None:
+        return recipe
+
+    def here(p: str | None) -> str | None:
+        return p if p is None or Path(p).is_absolute() else str((base_dir / p).resolve())
+
+    if recipe.scene is not None:
+        recipe = recipe.model_copy(update={"scene": here(recipe.scene)})
+    c = recipe.calibration
+    if c is not None:
+        recipe = recipe.model_copy(update={"calibration": c.model_copy(update={
+            "board": here(c.board), "lens": here(c.lens), "lens_poses": here(c.lens_poses),
+            "gantry_poses": here(c.gantry_poses)})})
     return recipe
 
 
