@@ -170,10 +170,17 @@ class RigEngine:
             elif isinstance(axis, GrblAxis):
                 grbl.setdefault(id(axis.ctl), []).append((axis, target))
             else:
+                self._check_stop()
                 axis.move_to(target)
+        # The stop flag is checked before each bus's command: estop() waits only 0.5 s
+        # for this call, so behind a slow acknowledgement (here the turntable's) it stops
+        # the axes first and the rest of the pose would then go out after it, unstopped
+        # (test_daemon_control: the gantry moved on to the next pose after the e-stop).
         for group in grbl.values():
+            self._check_stop()
             grbl_move([a for a, _ in group], [t for _, t in group])
         for group in dxl.values():
+            self._check_stop()
             sync_move([a for a, _ in group], [t for _, t in group])
 
     def sim_sleep(self, seconds: float) -> None:
@@ -237,7 +244,12 @@ class RigEngine:
         c = self.devices.config
         for name, j in c.joints.items():
             h = self._health.get(name)
-            out.append(h.model_copy(update={"backend": j.backend}) if h is not None else
+            if h is None:
+                # A controller-level error names the controller (GRBL: "grbl@PORT"), not
+                # the axis: without this a GRBL alarm left every device shown healthy.
+                ctl = getattr(self.rig.axes.get(name), "ctl", None)
+                h = self._health.get(str(getattr(ctl, "name", "")))
+            out.append(h.model_copy(update={"name": name, "backend": j.backend}) if h is not None else
                        DeviceHealth(name=name, backend=j.backend, ok=name in self.rig.axes))
         for name in (*c.lights, *c.interlocks):
             h = self._health.get(name)

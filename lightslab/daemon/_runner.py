@@ -222,7 +222,9 @@ class ScanRunner:
             self.fire("paused_at_boundary", "pause requested; step boundary reached")
             while not (c.resume.wait(0.05) or c.abort.is_set() or c.shutdown.is_set()):
                 self.engine.sim_sleep(0.0)  # raises if e-stopped meanwhile
-            c.pause.clear()
+            # The pause flag is cleared by the service's resume(), not here: a pause asked
+            # for right after that resume, before this thread woke, would be lost (the
+            # daemon showing "pausing" while the scan runs on to the end).
             c.resume.clear()
             if c.abort.is_set():
                 return "aborted"
@@ -230,17 +232,29 @@ class ScanRunner:
                 return "interrupted"
         return "go"
 
-    def _wait_safe(self, why: str, inflight: deque[Future[None]]) -> bool:
+    def _wait_safe(self, why: str, inflight: deque[Future[None]]) -> str:
+        """Suspended until the signal recovers: ``"go"``, or ``"aborted"`` /
+        ``"interrupted"`` (a shutdown while suspended leaves the scan interrupted, to be
+        resumed at the next start, instead of parking the gantry with the door open and
+        sending ``parked`` from ``suspended``, which the machine refuses)."""
         self._drain(inflight)
         self.fire("suspend", why)
         while True:
-            if self.control.abort.is_set() or self.control.shutdown.is_set():
-                return False
+            if self.control.abort.is_set():
+                return "aborted"
+            if self.control.shutdown.is_set():
+                return "interrupted"
             self.engine.sim_sleep(0.0)
             ok, _ = self.engine.safe()
             if ok:
                 self.fire("recover", "signal recovered; repeating the interrupted step")
-                return True
+                if self.control.pause.is_set():
+                    # A pause asked for before the suspension (pausing -> suspended ->
+                    # scanning) is still pending: without this the boundary's
+                    # paused_at_boundary is refused from scanning and the loop waits for a
+                    # resume that the daemon, showing "scanning", can never accept.
+                    self.fire("pause", "pause requested before the suspension; still pending")
+                return "go"
             time.sleep(0.05)
 
     # -- the loop ---------------------------------------------------------------------------
@@ -265,8 +279,8 @@ class ScanRunner:
                     while True:
                         ok, why = self.engine.safe()
                         if not ok:
-                            if not self._wait_safe(why, inflight):
-                                return "aborted"
+                            if (verdict := self._wait_safe(why, inflight)) != "go":
+                                return verdict
                             continue
                         tm = StepTimes()
                         joints = self.engine.move(step.pose(), r.settle.timeout_s, self.tolerance)
@@ -281,8 +295,9 @@ class ScanRunner:
                         ok, why = self.engine.safe()
                         if ok:
                             break
-                        if not self._wait_safe(why, inflight):  # the frame is discarded
-                            return "aborted"
+                        # the frame is discarded
+                        if (verdict := self._wait_safe(why, inflight)) != "go":
+                            return verdict
                         t0 = time.perf_counter()
                     inflight.append(pool.submit(self._process, step, frame, joints, tm, t0,
                                                 not_before))

@@ -125,6 +125,7 @@ class DaemonService:
         self.engine: Engine | None = None
         self._engine_scene: str | None = None
         self._lock = threading.RLock()
+        self._done_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._control = Control()
         self._shutdown = threading.Event()
@@ -420,7 +421,11 @@ class DaemonService:
         self._current = step
 
     def _on_commit(self, step: Step, done: int, tm: StepTimes) -> None:
-        self._done = done
+        # Two reprojection workers commit concurrently: the one that counted first may
+        # report last, so keep the larger count (images_done never goes backwards). Its
+        # own lock: the service lock may be held by a caller waiting on this scan thread.
+        with self._done_lock:
+            self._done = max(self._done, done)
         self._commit_times.append(time.monotonic())
         self.timings.append(tm)
         if self.events is not None:
@@ -440,6 +445,7 @@ class DaemonService:
         with self._lock:
             st = self.state
             if st == DaemonState.PAUSED and (scan_id is None or scan_id == self.scan_id):
+                self._control.pause.clear()  # here, not in the runner (see _boundary)
                 self._control.resume.set()
                 self._send("resume", "operator: resume")
                 return self.status()
