@@ -644,3 +644,36 @@ def test_device_faults_of_every_protocol_end_faulted_naming_the_device_then_rese
     h.wait_done()
     h.assert_finished_identical(reference, extra_frames=discarded_total)
     print("\n" + "\n".join(report))
+
+
+def test_door_opening_mid_move_stops_the_move_and_suspends(
+        harness: Harness, reference: dict[str, Any]) -> None:
+    """The interlock is read during moves too: a door opened while the turntable turns to
+    the next orientation stops that move short of its target; closing the door repeats the
+    step and the slab is still identical."""
+    h = harness
+    twin = h.modbus_twin()
+    plant = h.engine.twins.plant
+    opened: list[float] = []
+    plant_move = plant.move
+
+    def move(name: str, target: float, v_max: float | None = None,
+             a_max: float | None = None) -> float:
+        out = plant_move(name, target, v_max, a_max)
+        if name == "turntable" and abs(target) > 1.0 and not opened:  # the 90 degree turn
+            opened.append(target)
+            twin.interlock_closed = False
+        return out
+
+    plant.move = move
+    h.start_scan()
+    h.wait_state(DaemonState.SUSPENDED, 20.0)
+    assert opened and h.svc.status().message == "interlock door open"
+    time.sleep(0.1)
+    stopped_at = plant.position("turntable")
+    assert abs(stopped_at - opened[0]) > 0.05, "the move was not stopped"
+    assert not plant.is_moving("turntable")
+    _no_progress_for(h, 0.3)
+    twin.interlock_closed = True
+    h.wait_done()
+    h.assert_finished_identical(reference)

@@ -9,7 +9,7 @@ towards the object), which is the simulation's world frame on the sim rig.
 """
 
 from ._api import DEFAULT_HOST, DEFAULT_PORT, ServerThread, create_app, ensure_token, run_server
-from ._engine import PARK_POSE, Engine, RigEngine, Stopped
+from ._engine import PARK_POSE, Engine, RigEngine, Stopped, Unsafe
 from ._events import EventLog
 from ._export import (
     DATASET_FORMATS,
@@ -111,6 +111,7 @@ __all__ = [
     "StepTimes",
     "Stopped",
     "TwinSet",
+    "Unsafe",
     "build_plan",
     "check_soft_limits",
     "committed_captures",

@@ -33,6 +33,10 @@ class Stopped(Exception):  # noqa: N818 (a signal, not an error)
     """The engine was e-stopped while a call waited."""
 
 
+class Unsafe(Exception):  # noqa: N818 (a signal, not an error)
+    """An interlock opened or a light went off during a move (the move was stopped)."""
+
+
 class Engine(Protocol):
     """What the runner needs from the hardware."""
 
@@ -42,7 +46,8 @@ class Engine(Protocol):
 
     def move(self, pose: Mapping[str, float], timeout_s: float,
              tolerance: Mapping[str, float] | None = None) -> dict[str, float]:
-        """Move, wait until settled; returns every joint's position read back."""
+        """Move, wait until settled; returns every joint's position read back. Raises
+        :class:`Unsafe` (having stopped the move) when the rig turns unsafe meanwhile."""
         ...
 
     def sim_sleep(self, seconds: float) -> None: ...
@@ -74,7 +79,7 @@ class RigEngine:
 
     def __init__(self, rig_path: str | Path, *, time_scale: float = 1.0,
                  scene: str | Path | None = None, call_timeout_s: float = 10.0,
-                 poll_s: float = 0.004) -> None:
+                 poll_s: float = 0.004, guard_s: float = 0.02) -> None:
         self.rig_path = Path(rig_path)
         self.devices: RigDevices = load_rig_devices(self.rig_path)
         self.simulated = any(str(p).startswith("twin:") for p in self._ports())
@@ -82,6 +87,7 @@ class RigEngine:
         self.scene = str(scene) if scene is not None else None
         self.call_timeout_s = call_timeout_s
         self.poll_s = poll_s
+        self.guard_s = guard_s  # interlocks and lights are read this often during a move
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._health: dict[str, DeviceHealth] = {}
@@ -136,8 +142,16 @@ class RigEngine:
         self._call("rig", lambda: self._send(pose))
         deadline = time.monotonic() + timeout_s
         names = list(pose)
+        next_guard = time.monotonic() + self.guard_s
         while True:
             self._check_stop()
+            if time.monotonic() >= next_guard:
+                next_guard = time.monotonic() + self.guard_s
+                ok, why = self.safe()
+                if not ok:  # a door opened mid-move: stop what moves, then suspend
+                    for n in names:
+                        self._call(n, self.rig.axes[n].stop)
+                    raise Unsafe(why)
             statuses = {n: self._call(n, self.rig.axes[n].status) for n in names}
             for n, st in statuses.items():
                 if st.faults:

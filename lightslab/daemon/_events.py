@@ -20,9 +20,12 @@ class EventLog:
     restart; ``sink`` (e.g. the journal) is called with every event appended."""
 
     def __init__(self, capacity: int = 10_000, first_id: int = 1,
-                 sink: Callable[[Event], None] | None = None) -> None:
+                 sink: Callable[[Event], None] | None = None, clock_ids: bool = False) -> None:
         self._events: deque[Event] = deque(maxlen=capacity)
         self._next_id = first_id
+        #: ids at least the UNIX time in ms: ids of events a restarted daemon did not keep
+        #: (it journals transitions only) are never handed out again
+        self._clock_ids = clock_ids
         self._cond = threading.Condition()
         self._sink = sink
 
@@ -33,7 +36,10 @@ class EventLog:
 
     def append(self, kind: EventKind, data: dict[str, Any]) -> Event:
         with self._cond:
-            ev = Event(id=self._next_id, kind=kind, time=time.time(), data=data)
+            now = time.time()
+            if self._clock_ids:
+                self._next_id = max(self._next_id, int(now * 1e3))
+            ev = Event(id=self._next_id, kind=kind, time=now, data=data)
             self._next_id += 1
             self._events.append(ev)
             self._cond.notify_all()

@@ -107,8 +107,9 @@ class ReprojectionSpec(_Strict):
 class CalibrationSpec(_Strict):
     """Section of a ``kind: calibration`` recipe: the board, the pose sets, the lens model.
 
-    The lens set (planned from the rig's camera as a pinhole guess, or ``lens_poses`` from ``lightslab calibrate plan --lens``), the lens fit, then
-    the gantry set (planned with the fitted lens, or ``gantry_poses``) and the gantry fit.
+    The lens set (planned from the rig's camera as a pinhole guess, or ``lens_poses`` from
+    ``lightslab calibrate plan --lens``), the lens fit, then the gantry set (planned with
+    the fitted lens, or ``gantry_poses``) and the gantry fit.
     ``lens``: an existing ``.cameramodel`` skips the lens set. Paths are relative to the
     recipe file; lengths in mm."""
 

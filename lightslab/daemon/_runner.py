@@ -28,7 +28,7 @@ from lightslab.calibration import KeystoneMap, LensModel, build_keystone_map
 from lightslab.drivers import Frame
 from lightslab.lightfield import LightFieldStore, LightSlab
 
-from ._engine import Engine
+from ._engine import Engine, Unsafe
 from ._journal import Journal
 from ._models import DaemonState
 from ._plan import ScanGeometry, Step
@@ -283,7 +283,14 @@ class ScanRunner:
                                 return verdict
                             continue
                         tm = StepTimes()
-                        joints = self.engine.move(step.pose(), r.settle.timeout_s, self.tolerance)
+                        try:
+                            joints = self.engine.move(step.pose(), r.settle.timeout_s,
+                                                      self.tolerance)
+                        except Unsafe as exc:  # stopped mid-move: suspend, then redo the step
+                            if (verdict := self._wait_safe(str(exc), inflight)) != "go":
+                                return verdict
+                            t0 = time.perf_counter()
+                            continue
                         t1 = time.perf_counter()
                         tm.move_s = t1 - t0
                         self.engine.sim_sleep(r.settle.dwell_s)

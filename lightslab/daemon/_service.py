@@ -149,7 +149,7 @@ class DaemonService:
         self.state_dir.mkdir(parents=True, exist_ok=True)
         self.journal = Journal(self.state_dir / "journal.sqlite")
         j = self.journal
-        self.events = EventLog(first_id=j.last_event_id() + 1,
+        self.events = EventLog(first_id=j.last_event_id() + 1, clock_ids=True,
                                sink=lambda e: j.append_event(e) if e.kind == "transition" else None)
         self.machine = DaemonMachine(self._on_transition)
         unfinished = j.unfinished()
@@ -376,17 +376,24 @@ class DaemonService:
             runner = ScanRunner(scan_id, recipe, geometry.slab_world(recipe), self.engine, j, store,
                                 geometry, lens, self._control, self._fire, self._on_commit,
                                 self._on_step)
-            outcome = runner.run()
+            try:
+                outcome = runner.run()
+            finally:  # maps built over every run of the scan (a resume builds its own)
+                built = int(store.metadata.get("keystone_maps_built", 0)) + runner.cache.built
+                store.update_metadata({"keystone_maps_built": built})
             if outcome == "done":
                 self._send("complete", "every step committed")
-                store.update_metadata({"complete": True, "keystone_maps_built": runner.cache.built})
+                store.update_metadata({"complete": True})
                 self.engine.park()
                 j.set_state(scan_id, DaemonState.DONE, finished=True)
                 self._send("finish", f"scan {scan_id} done; gantry parked")
             elif outcome == "aborted":
-                self.engine.park()
+                ok, why = self.engine.safe()
+                if ok:  # never move into an open door
+                    self.engine.park()
                 j.set_state(scan_id, DaemonState.ABORTED, finished=True)
-                self._send("parked", f"scan {scan_id} aborted; gantry parked")
+                self._send("parked", f"scan {scan_id} aborted; " + (
+                    "gantry parked" if ok else f"gantry NOT parked ({why})"))
             else:
                 j.set_state(scan_id, DaemonState.INTERRUPTED)
         except Stopped:
