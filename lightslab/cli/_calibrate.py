@@ -156,9 +156,9 @@ def gantry(
     """Solve the gantry geometry (linear axes, pan/tilt lines, turntable axis) from board
     images taken at known joint positions.
 
-    Planning and capturing the poses on the rig itself goes through the acquisition daemon,
-    which does not exist yet: use `lightslab calibrate plan`, capture those poses, and list
-    them in an observation file.
+    A calibration recipe (`kind: calibration`, e.g. configs/recipes/calibrate.yaml) run by
+    the daemon captures the poses and writes these observation files (and fits the lens
+    and the gantry itself); this command refits from them.
     """
     from lightslab.calibration import (
         DetectionError,

@@ -131,12 +131,24 @@ def _detections(out_dir: Path, phase: int, board: BoardSpec) -> tuple[list[Any],
     return dets, poses, skipped
 
 
+#: Most of a set must show the board: a fit from the few captures that do is biased
+#: towards the imager centre (lens) or towards a few poses (gantry).
+MAX_SKIPPED = 0.25
+
+
+def _enough(what: str, n_ok: int, skipped: int) -> None:
+    n = n_ok + skipped
+    if n == 0 or skipped > MAX_SKIPPED * n:
+        raise RecipeError(
+            f"only {n_ok} of {n} {what} captures show the board well enough to detect it; "
+            "use a larger board (`lightslab board --square-mm`), a finer camera, or poses "
+            "nearer the board, then run the calibration again")
+
+
 def fit_lens(out_dir: Path, board: BoardSpec, model: str,
              distance_mm: float) -> tuple[LensModel, dict[str, Any]]:
     dets, _, skipped = _detections(out_dir, 0, board)
-    if len(dets) < 6:
-        raise RecipeError(f"{out_dir}: only {len(dets)} lens captures show the board "
-                          f"({skipped} did not); the lens cannot be fitted")
+    _enough("lens", len(dets), skipped)
     res = calibrate_intrinsics(dets, board, model, distance_mm=distance_mm, cross_validate=False)
     res.save(out_dir / "lens.cameramodel")
     s = {k: v for k, v in res.summary().items() if isinstance(v, int | float | str)}
@@ -147,6 +159,7 @@ def fit_lens(out_dir: Path, board: BoardSpec, model: str,
 def fit_gantry(out_dir: Path, board: BoardSpec,
                lens: LensModel) -> tuple[GantryGeometry, dict[str, Any]]:
     dets, poses, skipped = _detections(out_dir, 1, board)
+    _enough("gantry", len(dets), skipped)
     obs = [GantryObservation(p, d.grid, d.source) for p, d in zip(poses, dets, strict=True)]
     geom = solve_gantry(obs, board, lens)
     geom.save(out_dir / "gantry.yaml")

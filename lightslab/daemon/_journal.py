@@ -87,6 +87,19 @@ class Journal:
                 "INSERT INTO steps (scan_id, idx, k, iv, iu, step_json) VALUES (?,?,?,?,?,?)",
                 [(scan_id, s.index, s.k, s.iv, s.iu, json.dumps(s.to_dict())) for s in steps])
 
+    def add_steps(self, scan_id: str, steps: Sequence[Step]) -> int:
+        """Append steps planned during a scan (a calibration's gantry set, planned with the
+        lens just fitted); they are frozen from then on. Returns the new total."""
+        with self._tx() as cur:
+            cur.executemany(
+                "INSERT OR IGNORE INTO steps (scan_id, idx, k, iv, iu, step_json) "
+                "VALUES (?,?,?,?,?,?)",
+                [(scan_id, s.index, s.k, s.iv, s.iu, json.dumps(s.to_dict())) for s in steps])
+            total = cur.execute("SELECT COUNT(*) FROM steps WHERE scan_id = ?",
+                                (scan_id,)).fetchone()[0]
+            cur.execute("UPDATE scans SET images_total = ? WHERE id = ?", (total, scan_id))
+        return int(total)
+
     def set_state(self, scan_id: str, state: DaemonState, error: str | None = None,
                   finished: bool = False, started: bool = False) -> None:
         now = time.time()

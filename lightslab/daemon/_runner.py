@@ -177,16 +177,25 @@ class ScanRunner:
     """Runs the uncommitted steps of one scan. ``fire(event, cause)`` drives the state
     machine; ``on_commit(step, done)`` reports progress."""
 
-    def __init__(self, scan_id: str, recipe: Recipe, slabs_world: LightSlab, engine: Engine,
-                 journal: Journal, store: LightFieldStore, geometry: ScanGeometry,
-                 lens: LensModel, control: Control, fire: Callable[[str, str], None],
+    def __init__(self, scan_id: str, recipe: Recipe, slabs_world: LightSlab | None,
+                 engine: Engine, journal: Journal, store: LightFieldStore | None,
+                 geometry: ScanGeometry, lens: LensModel, control: Control,
+                 fire: Callable[[str, str], None],
                  on_commit: Callable[[Step, int, StepTimes], None],
-                 on_step: Callable[[Step], None] | None = None) -> None:
+                 on_step: Callable[[Step], None] | None = None, *,
+                 raw_dir: Path | None = None, phase: int | None = None) -> None:
+        """``store=None`` (a calibration scan): captures are kept raw in ``raw_dir``, with
+        no reprojection; ``phase`` runs only the steps of that ``k``."""
         self.scan_id, self.recipe, self.engine, self.journal = scan_id, recipe, engine, journal
         self.store, self.geometry, self.control, self.fire = store, geometry, control, fire
         self.on_commit, self.on_step = on_commit, on_step
-        self.cache = KeystoneCache(slabs_world, lens, geometry)
-        self.raw_dir = store.path / "raw"
+        self.phase = phase
+        self.cache = KeystoneCache(slabs_world, lens, geometry) if slabs_world is not None \
+            else None
+        if raw_dir is None:
+            assert store is not None
+            raw_dir = store.path / "raw"
+        self.raw_dir = raw_dir
         self._store_lock = threading.Lock()
         self.tolerance = self._tolerance()
 
@@ -262,9 +271,10 @@ class ScanRunner:
         """Returns ``"done"``, ``"aborted"`` or ``"interrupted"``; device errors and e-stops propagate (after
         what was captured is committed)."""
         r = self.recipe
-        todo = [s for s, committed in self.journal.steps(self.scan_id) if not committed]
+        todo = [s for s, committed in self.journal.steps(self.scan_id)
+                if not committed and (self.phase is None or s.k == self.phase)]
         self.engine.prepare(r.camera.exposure_s, r.camera.gain_db)
-        if r.keep_raw:
+        if r.keep_raw or self.store is None:
             self.raw_dir.mkdir(exist_ok=True)
         workers = r.reprojection.workers
         inflight: deque[Future[None]] = deque()
@@ -322,14 +332,16 @@ class ScanRunner:
     def _process(self, step: Step, frame: Frame, joints: dict[str, float], tm: StepTimes,
                  t0: float, not_before: float) -> None:
         t = time.perf_counter()
-        km = self.cache.get(joints)
-        rgb = np.ascontiguousarray(frame.image[..., ::-1]) if frame.image.ndim == 3 else \
-            np.repeat(frame.image[..., None], 3, axis=2)
-        st = km.apply(rgb, self.recipe.reprojection.filter)
+        st = None
+        if self.cache is not None:
+            km = self.cache.get(joints)
+            rgb = np.ascontiguousarray(frame.image[..., ::-1]) if frame.image.ndim == 3 else \
+                np.repeat(frame.image[..., None], 3, axis=2)
+            st = km.apply(rgb, self.recipe.reprojection.filter)
         tm.reprojection_s = time.perf_counter() - t
         t = time.perf_counter()
         name = f"k{step.k}_v{step.iv:03d}_u{step.iu:03d}"
-        if self.recipe.keep_raw:
+        if self.recipe.keep_raw or self.store is None:
             ok, png = cv2.imencode(".png", frame.image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
             if not ok:
                 raise OSError(f"{self.raw_dir}: could not encode capture {name}")
@@ -345,9 +357,10 @@ class ScanRunner:
                 "image": f"{name}.png", "captured_at": time.time(),
             }
             _write_atomic(self.raw_dir / f"{name}.json", json.dumps(sidecar, indent=1).encode())
-        with self._store_lock:
-            self.store.write_image(step.k, step.iv, step.iu, np.asarray(st, np.uint8))
-            _fsync_file(self.store.chunk_path(step.k, step.iv, step.iu))
+        if self.store is not None:
+            with self._store_lock:
+                self.store.write_image(step.k, step.iv, step.iu, np.asarray(st, np.uint8))
+                _fsync_file(self.store.chunk_path(step.k, step.iv, step.iu))
         tm.store_s = time.perf_counter() - t
         tm.step_s = time.perf_counter() - t0
         done = self.journal.commit_step(self.scan_id, step.index, tm.__dict__)

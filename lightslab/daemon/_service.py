@@ -16,10 +16,12 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
+from lightslab.calibration import GantryCalibrationError, LensError, LensModel
 from lightslab.drivers import DeviceError, RigDevices, load_rig_devices
 from lightslab.lightfield import LightFieldStore
 from lightslab.simulation import load_rig
 
+from . import _calibscan as cs
 from ._engine import Engine, RigEngine, Stopped
 from ._events import EventLog
 from ._journal import Journal
@@ -33,7 +35,15 @@ from ._models import (
     StateConflict,
     Status,
 )
-from ._plan import ScanGeometry, Step, build_plan, check_soft_limits, estimate_duration, lens_for_rig
+from ._plan import (
+    Plan,
+    ScanGeometry,
+    Step,
+    build_plan,
+    check_soft_limits,
+    estimate_duration,
+    lens_for_rig,
+)
 from ._recipe import Recipe, load_recipe, parse_recipe, validate_recipe
 from ._rigs import DEFAULT_SIM_RIG
 from ._runner import Control, DaemonMachine, ScanRunner, StepTimes
@@ -64,9 +74,28 @@ def geometry_for(rig_path: str | Path, gantry_path: str | Path | None) -> ScanGe
 
 
 def plan_for(recipe: Recipe, rig_path: str | Path, devices: RigDevices,
-             gantry_path: str | Path | None = None) -> tuple[ScanGeometry, Any]:
+             gantry_path: str | Path | None = None,
+             intrinsics_path: str | Path | None = None) -> tuple[ScanGeometry, Plan]:
+    """The frozen plan, checked against the soft limits. A calibration's plan holds its
+    first set (the lens set, or the gantry set when the recipe names a fitted lens)."""
     geometry = geometry_for(rig_path, gantry_path)
-    plan = build_plan(recipe, geometry)
+    if recipe.kind == "calibration":
+        c = recipe.calibration
+        assert c is not None
+        board = cs.board_for(c.board)
+        standoff = load_rig(rig_path).gantry.standoff_mm
+        try:
+            if c.lens is None:
+                guess = lens_for_rig(load_rig(rig_path), intrinsics_path)
+                steps = cs.steps_from_poses(0, cs.lens_poses(c, board, guess, standoff), 0)
+            else:
+                lens = LensModel.from_cameramodel(c.lens)
+                steps = cs.steps_from_poses(1, cs.gantry_poses(c, board, lens, standoff), 0)
+        except (LensError, GantryCalibrationError) as exc:
+            raise RecipeError(f"calibration: {exc}") from exc
+        plan = Plan(tuple(steps), ())
+    else:
+        plan = build_plan(recipe, geometry)
     check_soft_limits(plan, devices)
     return geometry, plan
 
@@ -90,9 +119,16 @@ def dry_run_report(recipe_path: Path, rig_path: Path | None = None, out: Path | 
     nu, nv = recipe.uv_samples
     ns, nt = recipe.st_samples
     sim_note = f" (simulated, time scale {time_scale:g})" if simulated else ""
+    if recipe.kind == "calibration":
+        first = "lens" if plan.steps[0].k == 0 else "gantry"
+        head = (f"recipe {recipe_path} ({recipe.name}): calibration, {len(plan)} {first} poses"
+                + (" (the gantry set is planned after the lens fit)" if first == "lens" else ""))
+    else:
+        head = (f"recipe {recipe_path} ({recipe.name}): {len(recipe.turntable_deg)} "
+                f"orientation(s) x {nu} x {nv} uv x {ns} x {nt} st = {len(plan)} images, "
+                f"{recipe.order} order")
     lines = [
-        f"recipe {recipe_path} ({recipe.name}): {len(recipe.turntable_deg)} orientation(s) x "
-        f"{nu} x {nv} uv x {ns} x {nt} st = {len(plan)} images, {recipe.order} order",
+        head,
         f"rig {rig_path}{sim_note}; "
         f"geometry {geometry.source}",
         f"output {out or recipe.output}",
@@ -308,7 +344,8 @@ class DaemonService:
             if not self._allowed("start"):
                 raise StateConflict(f"cannot start a scan while {self.state.value}")
             try:
-                geometry, plan = plan_for(recipe, self.rig_path, self.devices, self.gantry_path)
+                geometry, plan = plan_for(recipe, self.rig_path, self.devices, self.gantry_path,
+                                          self.intrinsics_path)
             except DeviceError as exc:  # a soft limit: nothing has moved
                 raise RecipeError(str(exc)) from exc
             stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -320,25 +357,34 @@ class DaemonService:
             meta = {"geometry": geometry.source, "rig": str(self.rig_path),
                     "time_scale": self.time_scale}
             try:
-                LightFieldStore.create(output, list(plan.slabs), {
-                    "source": "lightslab daemon scan", "scan_id": scan_id, "recipe": recipe.name,
-                    "units": "mm", "frame": "object (turntable)",
-                    "turntable_deg": list(recipe.turntable_deg),
-                    "geometry": geometry.source,
-                    "gantry": _finite(geometry.gantry.to_yaml_dict()),
-                    "T_world_ref": geometry.T_world_ref.tolist(),
-                    "world_frame": "mm; origin at the object centre on the turntable axis, z up "
-                                   "the axis, y from the home camera towards it",
-                    "lens": self._lens_meta(),
-                    "raw": "raw/ holds each capture (PNG, BGR as the camera gave it) and a "
-                           "JSON sidecar with the joints read back and T_world_cam"},
-                    overwrite=False)
+                if recipe.kind == "calibration":
+                    if output.exists() and any(output.iterdir()):
+                        raise ValueError("exists and is not empty; refusing to write into it")
+                    (output / "raw").mkdir(parents=True, exist_ok=True)
+                else:
+                    self._create_store(output, plan, scan_id, recipe, geometry)
             except (OSError, ValueError) as exc:
                 raise RecipeError(f"output {output}: {exc}") from exc
             self.journal.create_scan(scan_id, recipe.name, recipe.model_dump(mode="json"),
                                      recipe_path, recipe.digest(), str(output), plan.steps, meta)
             self._launch(scan_id)
             return self.get_scan(scan_id)
+
+    def _create_store(self, output: Path, plan: Plan, scan_id: str, recipe: Recipe,
+                      geometry: ScanGeometry) -> None:
+        LightFieldStore.create(output, list(plan.slabs), {
+            "source": "lightslab daemon scan", "scan_id": scan_id, "recipe": recipe.name,
+            "units": "mm", "frame": "object (turntable)",
+            "turntable_deg": list(recipe.turntable_deg),
+            "geometry": geometry.source,
+            "gantry": _finite(geometry.gantry.to_yaml_dict()),
+            "T_world_ref": geometry.T_world_ref.tolist(),
+            "world_frame": "mm; origin at the object centre on the turntable axis, z up "
+                           "the axis, y from the home camera towards it",
+            "lens": self._lens_meta(),
+            "raw": "raw/ holds each capture (PNG, BGR as the camera gave it) and a "
+                   "JSON sidecar with the joints read back and T_world_cam"},
+            overwrite=False)
 
     def _launch(self, scan_id: str) -> None:
         assert self.journal is not None
@@ -372,6 +418,10 @@ class DaemonService:
             assert self.engine is not None
             geometry = geometry_for(self.rig_path, self.gantry_path)
             lens = lens_for_rig(self.rig_cfg, self.intrinsics_path)
+            if recipe.kind == "calibration":
+                outcome = self._calibrate(scan_id, recipe, Path(output), geometry, lens)
+                self._end(scan_id, outcome, "calibration written to " + output)
+                return
             store = LightFieldStore.open(output, "r+")
             runner = ScanRunner(scan_id, recipe, geometry.slab_world(recipe), self.engine, j, store,
                                 geometry, lens, self._control, self._fire, self._on_commit,
@@ -379,23 +429,12 @@ class DaemonService:
             try:
                 outcome = runner.run()
             finally:  # maps built over every run of the scan (a resume builds its own)
-                built = int(store.metadata.get("keystone_maps_built", 0)) + runner.cache.built
+                built = int(store.metadata.get("keystone_maps_built", 0)) + (
+                    runner.cache.built if runner.cache is not None else 0)
                 store.update_metadata({"keystone_maps_built": built})
             if outcome == "done":
-                self._send("complete", "every step committed")
                 store.update_metadata({"complete": True})
-                self.engine.park()
-                j.set_state(scan_id, DaemonState.DONE, finished=True)
-                self._send("finish", f"scan {scan_id} done; gantry parked")
-            elif outcome == "aborted":
-                ok, why = self.engine.safe()
-                if ok:  # never move into an open door
-                    self.engine.park()
-                j.set_state(scan_id, DaemonState.ABORTED, finished=True)
-                self._send("parked", f"scan {scan_id} aborted; " + (
-                    "gantry parked" if ok else f"gantry NOT parked ({why})"))
-            else:
-                j.set_state(scan_id, DaemonState.INTERRUPTED)
+            self._end(scan_id, outcome, f"scan {scan_id} done")
         except Stopped:
             j.set_state(scan_id, DaemonState.ESTOPPED, "e-stop")
         except DeviceError as exc:
@@ -405,6 +444,67 @@ class DaemonService:
             log.exception("scan %s failed", scan_id)
             j.set_state(scan_id, DaemonState.FAULTED, f"internal error: {exc!r}")
             self._fault(exc)
+
+    def _end(self, scan_id: str, outcome: str, what: str) -> None:
+        """Park and record the end of a run of the scan thread."""
+        assert self.engine is not None and self.journal is not None
+        j = self.journal
+        if outcome == "done":
+            self._send("complete", "every step committed")
+            self.engine.park()
+            j.set_state(scan_id, DaemonState.DONE, finished=True)
+            self._send("finish", f"{what}; gantry parked")
+        elif outcome == "aborted":
+            ok, why = self.engine.safe()
+            if ok:  # never move into an open door
+                self.engine.park()
+            j.set_state(scan_id, DaemonState.ABORTED, finished=True)
+            self._send("parked", f"scan {scan_id} aborted; " + (
+                "gantry parked" if ok else f"gantry NOT parked ({why})"))
+        else:
+            j.set_state(scan_id, DaemonState.INTERRUPTED)
+
+    def _calibrate(self, scan_id: str, recipe: Recipe, out: Path, geometry: ScanGeometry,
+                   guess: LensModel) -> str:
+        """A calibration scan: the lens set, the lens fit, the gantry set (planned now with
+        the fitted lens unless given, then frozen in the journal), the gantry fit."""
+        assert self.engine is not None and self.journal is not None
+        c = recipe.calibration
+        assert c is not None
+        board = cs.board_for(c.board)
+        standoff = self.rig_cfg.gantry.standoff_mm
+        figures: dict[str, Any] = {}
+
+        def phase(k: int) -> str:
+            assert self.engine is not None and self.journal is not None
+            runner = ScanRunner(scan_id, recipe, None, self.engine, self.journal, None,
+                                geometry, guess, self._control, self._fire, self._on_commit,
+                                self._on_step, raw_dir=out / "raw", phase=k)
+            verdict = runner.run()
+            cs.write_observations(out, k)
+            return verdict
+
+        try:
+            if c.lens is None:
+                if (verdict := phase(0)) != "done":
+                    return verdict
+                lens, figures["lens"] = cs.fit_lens(out, board, c.lens_model, standoff)
+                self._message = f"lens fitted: rms {figures['lens'].get('rms_px', 0):.3f} px"
+            else:
+                lens = LensModel.from_cameramodel(c.lens)
+            steps = [st for st, _ in self.journal.steps(scan_id)]
+            if not any(st.k == 1 for st in steps):
+                new = cs.steps_from_poses(1, cs.gantry_poses(c, board, lens, standoff),
+                                          len(steps))
+                check_soft_limits(Plan(tuple(new), ()), self.devices)
+                self._total = self.journal.add_steps(scan_id, new)
+            if (verdict := phase(1)) != "done":
+                return verdict
+            _, figures["gantry"] = cs.fit_gantry(out, board, lens)
+        except (ValueError, LensError, GantryCalibrationError) as exc:  # the fits' refusals
+            raise DeviceError("calibration", "fit_failed", str(exc)) from exc
+        cs.write_summary(out, figures)
+        return "done"
 
     def _fault(self, exc: BaseException) -> None:
         self.last_error = str(exc)
