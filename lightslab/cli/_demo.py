@@ -5,8 +5,9 @@
    reprojection into the store, journalled; its REST API is live while it scans.
 2. The scanned slab is compared with the ideal slab of the same recipe (``sim
    render-slab``): PSNR per slab, printed.
-3. The scan is compressed to ``.lfz``; views and an orbit are rendered from the ``.lfz``.
-4. When the real datasets are found (``LIGHTSLAB_DATA`` or ``../shared/datasets``), Lego
+3. The scan is exported in every format (Stanford, lightpack, nerfstudio, COLMAP).
+4. The scan is compressed to ``.lfz``; views and an orbit are rendered from the ``.lfz``.
+5. When the real datasets are found (``LIGHTSLAB_DATA`` or ``../shared/datasets``), Lego
    Knights is imported, rendered, refocused and compressed; otherwise one line says how
    to add them.
 """
@@ -144,6 +145,27 @@ def _compress_and_view(lf: Any, out: Path, frames: int, written: list[Path]) -> 
     written += [lfz, p, q, gif]
 
 
+def _export(store: Path, lf: Any, out: Path, written: list[Path]) -> None:
+    """The scan in every export format: its slabs (Stanford, lightpack) and its raw
+    captures with the gantry's poses (nerfstudio, COLMAP)."""
+    from lightslab.daemon import DATASET_FORMATS, export_scan
+    from lightslab.lightfield.formats import write_lightpack, write_stanford
+
+    t0 = time.perf_counter()
+    root = out / "sim_scan_export"
+    shutil.rmtree(root, ignore_errors=True)  # the demo's own output of an earlier run
+    paths = {"stanford (slab 0)": root / "stanford",
+             "lightpack": write_lightpack(lf, root / "lightpack", progress=False)}
+    write_stanford(lf, root / "stanford", slab=0, progress=False)
+    for fmt in DATASET_FORMATS:
+        export_scan(store, root / fmt, fmt)
+        paths[fmt] = root / fmt
+    console.print(f"exported the scan as {', '.join(paths)} in {time.perf_counter() - t0:.1f} s "
+                  "(nerfstudio and COLMAP: the raw captures with the gantry's poses, object "
+                  "frame, metres)")
+    written += list(paths.values())
+
+
 def _lego(out: Path, frames: int, written: list[Path]) -> None:
     from lightslab.compression import CompressionSettings, compress_lightfield, load_lfz
 
@@ -195,6 +217,7 @@ def demo_cmd(
         written: list[Path] = []
         store = _scan(out, time_scale, written)
         lf = _compare_ideal(store, written)
+        _export(store, lf, out, written)
         _compress_and_view(lf, out, frames, written)
         _lego(out, frames, written)
         console.print("[bold]outputs:[/]")
