@@ -657,6 +657,17 @@ def aim(geom: GantryGeometry, x_mm: float, y_mm: float, target_ref: F64) -> tupl
     return float(sol.x[0]), float(sol.x[1])
 
 
+def nominal_with_board(spec: BoardSpec, nominal: GantryNominal) -> GantryGeometry:
+    """The nominal geometry with the board facing the home camera, centred on the
+    turntable axis (where the planners assume it stands)."""
+    geom = GantryGeometry.nominal(nominal)
+    w, h = spec.size_mm
+    T_b = np.eye(4)
+    T_b[:3, 3] = np.array(nominal.turntable_point_mm) - np.array([w / 2, h / 2, 0.0])
+    geom.T_ref_board0 = T_b
+    return geom
+
+
 def plan_gantry_poses(
     spec: BoardSpec,
     lens: LensModel,
@@ -679,12 +690,7 @@ def plan_gantry_poses(
     ``max_obliquity_deg`` of facing it (markers stay decodable). The predicted
     sigmas assume ``noise_px`` corner noise and the nominal geometry."""
     nominal = nominal or GantryNominal()
-    geom = GantryGeometry.nominal(nominal)
-    # Board facing the camera at the turntable axis.
-    w, h = spec.size_mm
-    T_b = np.eye(4)
-    T_b[:3, 3] = np.array(nominal.turntable_point_mm) - np.array([w / 2, h / 2, 0.0])
-    geom.T_ref_board0 = T_b
+    geom = nominal_with_board(spec, nominal)
     target = np.array(nominal.turntable_point_mm)
     rng = np.random.default_rng(seed)
     g = max(2, int(np.ceil(np.sqrt(n_poses / 2))))

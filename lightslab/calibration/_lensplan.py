@@ -22,19 +22,10 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
 from ._board import BoardSpec
-from ._gantry import GantryCalibrationError, GantryGeometry, GantryNominal
+from ._gantry import GantryCalibrationError, GantryNominal, nominal_with_board
 from ._lens import LensModel
 
 F64 = NDArray[np.float64]
-
-
-def _board_geometry(spec: BoardSpec, nominal: GantryNominal) -> GantryGeometry:
-    geom = GantryGeometry.nominal(nominal)
-    w, h = spec.size_mm
-    T_b = np.eye(4)
-    T_b[:3, 3] = np.array(nominal.turntable_point_mm) - np.array([w / 2, h / 2, 0.0])
-    geom.T_ref_board0 = T_b
-    return geom
 
 
 def plan_lens_poses(
@@ -57,7 +48,7 @@ def plan_lens_poses(
     board's corners in view of ``lens_guess`` and the board within ``max_obliquity_deg`` of
     facing the camera (markers stay decodable)."""
     nominal = nominal or GantryNominal()
-    geom = _board_geometry(spec, nominal)
+    geom = nominal_with_board(spec, nominal)
     rng = np.random.default_rng(seed)
     W, H = lens_guess.imagersize
     P = spec.corner_points_mm().reshape(-1, 3)
