@@ -263,8 +263,14 @@ def test_recipe_round_trip(path: Path) -> None:
     assert yaml.safe_load(text) == json.loads(recipe.model_dump_json())
     # what the file says survives (a relative scene becomes absolute, next to the file)
     raw = yaml.safe_load(path.read_text())
-    assert tuple(raw["uv_samples"]) == recipe.uv_samples
-    assert list(map(float, raw["turntable_deg"])) == recipe.turntable_deg
+    if "uv_samples" in raw:
+        assert tuple(raw["uv_samples"]) == recipe.uv_samples
+    if "turntable_deg" in raw:
+        assert list(map(float, raw["turntable_deg"])) == recipe.turntable_deg
+    if raw.get("kind") == "calibration":  # its board file resolves next to the recipe
+        assert recipe.calibration is not None
+        assert Path(recipe.calibration.board) == (path.parent / raw["calibration"]["board"]).resolve()
+        assert Path(recipe.calibration.board).is_file()
     if raw.get("scene"):
         assert Path(recipe.scene or "") == (path.parent / raw["scene"]).resolve()
         assert Path(recipe.scene or "").is_file()

@@ -187,7 +187,10 @@ def create_app(service: Service, token: str, *, shutdown: threading.Event | None
 
     @app.get("/status", response_model=Status, dependencies=read, responses=_responses(401),
              summary="Current status snapshot")
-    def get_status() -> Status:
+    async def get_status() -> Status:
+        # On the event loop: a snapshot costs microseconds and never touches a device, and
+        # the threadpool hop of a plain def doubled the CPU of each request, which a scan
+        # running in the same process paid for under load.
         return service.status()
 
     @app.get("/scans", response_model=list[ScanRecord], dependencies=read, responses=_responses(401),

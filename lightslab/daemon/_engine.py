@@ -167,7 +167,12 @@ class RigEngine:
                 raise DeviceTimeout(",".join(late) or "rig", "settle_timeout",
                                     f"not settled within {timeout_s:g} s")
             time.sleep(self.poll_s)
-        return self._call("rig", self.rig.positions)
+        # The last poll read every moved joint once settled; only the others are read again.
+        out = {n: st.position for n, st in statuses.items()}
+        for n, axis in self.rig.axes.items():
+            if n not in out:
+                out[n] = self._call(n, axis.position)
+        return out
 
     def _send(self, pose: Mapping[str, float]) -> None:
         # Rig.move_pose sends and then waits; the daemon waits itself (in short slices), so
