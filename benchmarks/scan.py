@@ -37,12 +37,25 @@ Baselines, measured in the same run right after each daemon scan (the machine is
   loop with the pool for the one interpreter lock, printed beside the model's
   ``contention_s`` per image.
 
+Dataset export (with the lion-sized scan; ``--no-export`` skips it):
+
+* **export time**: ``export_scan`` of the lion scan's store (the last round's) to
+  nerfstudio and to COLMAP, each against a plain ``shutil.copytree`` of the store's
+  ``raw/`` measured right after it (ratio "vs copy" = export / copy).
+* **reprojection error of the exported poses**: sim scans of self-lit coloured marker
+  spheres at known object-frame points (3 x 3 uv, 2 orientations; ``--quick`` 2 x 2),
+  with a pinhole lens and an OpenCV-distorted one, exported to both formats; in every
+  exported image the detected marker centroids against the known points projected through
+  the exported pose and intrinsics (nerfstudio's conventions; COLMAP through pycolmap's
+  camera model): median and max px per format and lens.
+
 ``--repeat N`` runs N daemon/baseline rounds per scan and reports the median round.
 
 Usage::
 
     .venv/bin/python benchmarks/scan.py [--json out/bench/scan.json] [--quick]
         [--lion-uv 32x16] [--lion-time-scale 100] [--time-scales 10,50] [--repeat 1]
+        [--only LABEL] [--no-export]
 """
 
 from __future__ import annotations
@@ -51,6 +64,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import statistics
 import sys
 import tempfile
@@ -65,10 +79,16 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import pycolmap  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
+from lightslab.calibration import LensModel  # noqa: E402
 from lightslab.daemon import (  # noqa: E402
+    DATASET_FORMATS,
     DEFAULT_SIM_RIG,
     DaemonService,
     DaemonState,
@@ -79,12 +99,14 @@ from lightslab.daemon import (  # noqa: E402
     StepCosts,
     StepTimes,
     estimate_duration,
+    export_scan,
     load_recipe,
     open_rig_with_twins,
     plan_for,
 )
 from lightslab.drivers import load_rig_devices  # noqa: E402
 
+F64 = NDArray[np.float64]
 RECIPES = REPO / "configs" / "recipes"
 ETA_FRACTIONS = (0.10, 0.25, 0.50, 0.75)
 FINAL = (DaemonState.DONE, DaemonState.FAULTED, DaemonState.ABORTED, DaemonState.ESTOPPED)
@@ -183,7 +205,7 @@ def daemon_scan(sc: Scenario, rig: Path, work: Path, poll_s: float = 0.05) -> di
         svc.close()
     for s in samples:
         s["actual_left_s"] = wall - s["t_s"]
-    return {"wall_s": wall, "timings": timings, "eta": samples}
+    return {"wall_s": wall, "timings": timings, "eta": samples, "store": state / "scan.lf"}
 
 
 # -- the same poses without the daemon -------------------------------------------------
@@ -247,6 +269,138 @@ def engine_steps(sc: Scenario, rig: Path, steps: int) -> dict[str, float]:
     return {"steps": n, "move_ms": 1e3 * move / n, "capture_ms": 1e3 * capture / n,
             "move_overhead_ms": 1e3 * (move - sim["move_s"]) / n,
             "capture_overhead_ms": 1e3 * (capture - sim["capture_s"]) / n}
+
+
+# -- dataset export: time, and the exported poses against known scene points ---------------
+def export_times(store: Path, work: Path) -> list[dict[str, Any]]:
+    """``export_scan`` of the store to each format, each followed by its baseline: a plain
+    ``shutil.copytree`` of the store's ``raw/`` (images and sidecars)."""
+    rows = []
+    for fmt in DATASET_FORMATS:
+        t = time.perf_counter()
+        res = export_scan(store, work / f"export-{fmt}", fmt)  # type: ignore[arg-type]
+        export_s = time.perf_counter() - t
+        t = time.perf_counter()
+        shutil.copytree(store / "raw", work / f"copy-{fmt}")
+        copy_s = time.perf_counter() - t
+        for d in (work / f"export-{fmt}", work / f"copy-{fmt}"):
+            shutil.rmtree(d)
+        rows.append({"format": fmt, "images": res.n_images, "linked": res.n_linked,
+                     "export_s": export_s, "images_per_s": res.n_images / export_s,
+                     "copy_s": copy_s, "vs_copy": export_s / copy_s})
+    return rows
+
+
+#: self-lit marker spheres: colour (R, G, B on/off) -> centre in the object (turntable)
+#: frame, mm; at least ~29 px apart in every view of marker_recipe (the export tests' scene)
+MARKERS_MM: dict[tuple[int, int, int], tuple[float, float, float]] = {
+    (1, 0, 0): (0.0, 0.0, 0.0), (0, 1, 0): (75.0, 40.0, -85.0), (0, 0, 1): (45.0, 45.0, 80.0),
+    (1, 1, 1): (85.0, 65.0, 30.0), (1, 1, 0): (-5.0, -45.0, -65.0),
+    (1, 0, 1): (-75.0, -70.0, -10.0)}
+P_OBJ_M = np.array(list(MARKERS_MM.values())) * 1e-3
+#: the distorted lens: OpenCV k1, k2, p1, p2 (k3..k6 zero) on the sim rig's fx, fy, cx, cy
+MARKER_DIST = [-0.3, 0.1, 0.002, -0.002, 0.0, 0.0, 0.0, 0.0]
+
+
+def marker_scan(d: Path, distorted: bool, nuv: int) -> Path:
+    """A sim scan (nuv x nuv uv, two orientations) of the marker scene on black through a
+    ``DaemonService``; the distorted one renders and records an OpenCV lens. Its store."""
+    d.mkdir(parents=True)
+    objs = [f"  - {{name: m{i}, kind: sphere, pos_mm: {list(p)}, size_mm: [5], "
+            f"rgba: [{c[0]}, {c[1]}, {c[2]}, 1], emission: 1}}"
+            for i, (c, p) in enumerate(MARKERS_MM.items())]
+    effects = (f"effects:\n  - {{name: lens_distortion, model: opencv8, coeffs: {MARKER_DIST}, "
+               "supersample: 2}" if distorted else "effects: []")
+    (d / "markers.yaml").write_text(
+        "name: markers\nbackground_rgb: [0, 0, 0]\nambient: 0.0\nheadlight: 0.0\n"
+        "surround: true\nplatter_z_mm: null\nlights: []\nobjects:\n" + "\n".join(objs)
+        + f"\n{effects}\n")
+    (d / "recipe.yaml").write_text(
+        f"name: markers\nuv_samples: [{nuv}, {nuv}]\nst_samples: [32, 32]\n"
+        "turntable_deg: [0, 90]\nslab: {uv_x_mm: [-120, 120], uv_y_mm: [-80, 80], "
+        "st_size_mm: [250, 250]}\naim: {policy: object_centre, target_mm: [0, 0, 0]}\n"
+        "scene: markers.yaml\n")
+    lens = None
+    if distorted:
+        K = np.array([[400.0, 0, 127.5], [0, 400.0, 127.5], [0, 0, 1]])
+        lens = d / "lens.cameramodel"
+        LensModel.opencv8(K, MARKER_DIST, 256, 256).to_cameramodel().write(str(lens))
+    svc = DaemonService(DEFAULT_SIM_RIG, d / "state", time_scale=30.0, intrinsics_path=lens)
+    svc.start()
+    try:
+        svc.start_scan(ScanRequest(recipe_path=str(d / "recipe.yaml"), out=str(d / "scan.lf")))
+        while (st := svc.status()).state not in FINAL:
+            time.sleep(0.02)
+        if st.state != DaemonState.DONE:
+            raise RuntimeError(f"marker scan {d}: ended {st.state.value}: {svc.last_error}")
+    finally:
+        svc.close()
+    return d / "scan.lf"
+
+
+def detect_markers(path: Path) -> F64:
+    """(N, 2) marker centroids in ``path`` in MARKERS_MM order, pixel (0, 0) at the centre
+    of the top-left pixel: threshold, connected components, colour code from each blob's
+    mean colour, intensity-weighted centroid."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise RuntimeError(f"{path}: cannot read the exported image")
+    rgb = bgr[:, :, ::-1]
+    g = rgb.max(axis=2).astype(np.float64)
+    n, labels = cv2.connectedComponents((g > 20).astype(np.uint8), connectivity=8)
+    found: dict[tuple[int, ...], tuple[float, float]] = {}
+    for i in range(1, n):
+        ys, xs = np.nonzero(labels == i)
+        mean = rgb[ys, xs].astype(np.float64).mean(axis=0)
+        w = g[ys, xs]
+        found[tuple(int(v) for v in mean / mean.max() > 0.5)] = (float(xs @ w / w.sum()),
+                                                                 float(ys @ w / w.sum()))
+    if set(found) != set(MARKERS_MM):
+        raise RuntimeError(f"{path}: markers found {sorted(found)}, want {sorted(MARKERS_MM)}")
+    return np.array([found[c] for c in MARKERS_MM])
+
+
+def nerfstudio_px(meta: dict[str, Any], frame: dict[str, Any]) -> F64:
+    """P_OBJ_M through nerfstudio's camera: ``transform_matrix`` camera-to-world with
+    OpenGL axes (x right, y up, z back), OPENCV distortion, rays through pixel index + 0.5;
+    returned with pixel (0, 0) at the centre of the top-left pixel."""
+    T = np.asarray(frame["transform_matrix"], dtype=np.float64)
+    p = (np.linalg.inv(T) @ np.c_[P_OBJ_M, np.ones(len(P_OBJ_M))].T)[:3]
+    x, y = p[0] / -p[2], -p[1] / -p[2]
+    k = {n: float(meta.get(n, 0.0)) for n in ("k1", "k2", "k3", "p1", "p2")}
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k["k1"] + r2 * (k["k2"] + r2 * k["k3"]))
+    xd = x * radial + 2 * k["p1"] * x * y + k["p2"] * (r2 + 2 * x * x)
+    yd = y * radial + k["p1"] * (r2 + 2 * y * y) + 2 * k["p2"] * x * y
+    return np.c_[meta["fl_x"] * xd + meta["cx"], meta["fl_y"] * yd + meta["cy"]] - 0.5
+
+
+def reprojection_px(folder: Path, fmt: str) -> F64:
+    """|detected - projected| (px) of every marker in every exported image."""
+    if fmt == "nerfstudio":
+        meta = json.loads((folder / "transforms.json").read_text())
+        pairs = [(folder / f["file_path"], nerfstudio_px(meta, f)) for f in meta["frames"]]
+    else:  # COLMAP's own camera model; its pixel (0.5, 0.5) is the top-left pixel's centre
+        rec = pycolmap.Reconstruction(str(folder))
+        pairs = [(folder / "images" / im.name,
+                  np.array([np.asarray(im.project_point(p)).ravel() for p in P_OBJ_M]) - 0.5)
+                 for im in rec.images.values()]
+    return np.concatenate([np.linalg.norm(detect_markers(path) - uv, axis=1)
+                           for path, uv in pairs])
+
+
+def reprojection_rows(work: Path, nuv: int) -> list[dict[str, Any]]:
+    rows = []
+    for distorted in (False, True):
+        lens = "opencv" if distorted else "pinhole"
+        store = marker_scan(work / f"markers-{lens}", distorted, nuv)
+        for fmt in DATASET_FORMATS:
+            res = export_scan(store, work / f"markers-{lens}-{fmt}", fmt)  # type: ignore[arg-type]
+            e = reprojection_px(res.out_dir, fmt)
+            rows.append({"format": fmt, "lens": lens, "images": res.n_images,
+                         "markers": int(e.size), "median_px": float(np.median(e)),
+                         "max_px": float(e.max())})
+    return rows
 
 
 # -- summaries ---------------------------------------------------------------------------
@@ -360,6 +514,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     help="steps of the engine-only baseline (0: skip)")
     ap.add_argument("--no-bare", action="store_true", help="skip the bare-driver baseline")
     ap.add_argument("--only", default="", help="run only the scans whose label contains this")
+    ap.add_argument("--no-export", action="store_true",
+                    help="skip the export timing and the exported poses' reprojection error")
     args = ap.parse_args(argv)
     if args.lion_uv is None:
         args.lion_uv = (8, 4) if args.quick else (32, 16)
@@ -368,6 +524,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     rig = DEFAULT_SIM_RIG
     info = machine()
     rows = []
+    export: dict[str, Any] | None = None
     with tempfile.TemporaryDirectory(prefix="lightslab-scan-bench-") as tmp:
         for sc in scenarios(args):
             if args.only and args.only not in sc.label:
@@ -392,9 +549,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             console.print(f"  estimate {row['estimate']['total_s']:.1f} s "
                           f"({row['estimate_err_pct']:+.1f} %), daemon overhead "
                           f"{row['overhead_ms']:.1f} ms/image")
+            if sc.recipe.name == "lion" and not args.no_export:
+                console.print(f"  export {rounds[-1]['daemon']['store'].name} ...")
+                export = {"scan": sc.label,
+                          "timing": export_times(rounds[-1]["daemon"]["store"], Path(tmp))}
+                nuv = 2 if args.quick else 3
+                console.print(f"  marker scans ({nuv}x{nuv} uv, 2 orientations, pinhole and "
+                              "opencv lens), export, reprojection ...")
+                export["reprojection"] = reprojection_rows(Path(tmp), nuv)
     info["load_avg_end"] = list(os.getloadavg())
     result = {"rows": rows, "fixed_vs_motion": split_fixed(rows), "machine": info,
-              "repeat": args.repeat, "step_costs": StepCosts().__dict__,
+              "repeat": args.repeat, "step_costs": StepCosts().__dict__, "export": export,
               "overhead_definition": (
                   "wall per image minus mean(move + settle + capture) of the daemon's "
                   "StepTimes; reprojection and store run in the worker pool, off the "
@@ -434,6 +599,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                                 f"{s['plan_err_pct']:+.0f} %" for s in r["eta"]}
         eta.add_row(r["label"], *(cells.get(frac, "-") for frac in ETA_FRACTIONS))
     console.print(eta)
+    if export is not None:
+        ex = Table(title=f"dataset export of {export['scan']} (vs copy = export / shutil.copytree "
+                         "of the store's raw/, measured right after; images hard-linked)")
+        for col in ("format", "images", "linked", "export s", "images/s", "copy s", "vs copy"):
+            ex.add_column(col, justify="left" if col == "format" else "right")
+        for e in export["timing"]:
+            ex.add_row(e["format"], str(e["images"]), str(e["linked"]), f"{e['export_s']:.3f}",
+                       f"{e['images_per_s']:.0f}", f"{e['copy_s']:.3f}", f"{e['vs_copy']:.2f}x")
+        console.print(ex)
+        rp = Table(title="exported poses: known marker centres projected through each "
+                         "format's pose and intrinsics against where the sim drew them, px")
+        for col in ("format", "lens", "images", "markers", "median px", "max px"):
+            rp.add_column(col, justify="left" if col in ("format", "lens") else "right")
+        for e in export["reprojection"]:
+            rp.add_row(e["format"], e["lens"], str(e["images"]), str(e["markers"]),
+                       f"{e['median_px']:.3f}", f"{e['max_px']:.3f}")
+        console.print(rp)
     t = Table(title=f"sim scans through the daemon ({info['cpus']} CPUs, load "
                     f"{info['load_avg_start'][0]:.1f}-{info['load_avg_end'][0]:.1f}, median "
                     f"of {args.repeat}; parts in ms per image; vs bare = daemon / bare drivers, excess = "

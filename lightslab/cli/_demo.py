@@ -148,7 +148,7 @@ def _compress_and_view(lf: Any, out: Path, frames: int, written: list[Path]) -> 
 def _export(store: Path, lf: Any, out: Path, written: list[Path]) -> None:
     """The scan in every export format: its slabs (Stanford, lightpack) and its raw
     captures with the gantry's poses (nerfstudio, COLMAP)."""
-    from lightslab.daemon import DATASET_FORMATS, export_scan
+    from lightslab.daemon import export_scan
     from lightslab.lightfield.formats import write_lightpack, write_stanford
 
     t0 = time.perf_counter()
@@ -157,7 +157,7 @@ def _export(store: Path, lf: Any, out: Path, written: list[Path]) -> None:
     paths = {"stanford (slab 0)": root / "stanford",
              "lightpack": write_lightpack(lf, root / "lightpack", progress=False)}
     write_stanford(lf, root / "stanford", slab=0, progress=False)
-    for fmt in DATASET_FORMATS:
+    for fmt in ("nerfstudio", "colmap"):
         export_scan(store, root / fmt, fmt)
         paths[fmt] = root / fmt
     console.print(f"exported the scan as {', '.join(paths)} in {time.perf_counter() - t0:.1f} s "
