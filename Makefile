@@ -28,7 +28,8 @@ layers: setup
 	$(BIN)/lint-imports
 
 test: lint layers typecheck ## lint, layer contracts, types, then the test suite
-	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -q --durations=10
+	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -q --durations=10 -m "not serial"
+	$(BIN)/python -m pytest -q -m serial  # timing: scan time under load, estimate_duration
 
 demo: setup ## the main job on the built-in data; prints where the outputs are
 	$(BIN)/lightslab demo --out $(OUT)/demo

@@ -92,6 +92,7 @@ def _run_scan(svc: RecordingService, recipe: Recipe, out: Path,
 
 
 @pytest.mark.slow
+@pytest.mark.serial
 def test_status_under_load_keeps_latency_and_scan_time(tmp_path: Path) -> None:
     """200 req/s of GET /status for 30 s during a ~30 s demo scan: p99 under 50 ms, no
     errors, and the scan no more than 5 % longer than without the load.
@@ -152,6 +153,7 @@ def test_status_under_load_keeps_latency_and_scan_time(tmp_path: Path) -> None:
     assert wall_b / unloaded <= 1.25, report
 
 
+@pytest.mark.serial
 def test_estimate_duration_matches_a_small_sim_scan(tmp_path: Path) -> None:
     """estimate_duration (default StepCosts) within 10 % of a measured sim scan of a recipe
     that is not the demo: another grid, st size, dwell, orientations and time scale.
