@@ -101,10 +101,6 @@ def transitions_table() -> list[tuple[str, str, str]]:
 
 
 # -- the step loop ---------------------------------------------------------------------------
-class Suspend(Exception):  # noqa: N818 (control flow)
-    """An unsafe signal: suspend and repeat the step."""
-
-
 @dataclass
 class Control:
     """Requests from the service to the step loop (set from other threads)."""

@@ -397,8 +397,6 @@ class DaemonService:
         self._control = Control(shutdown=self._shutdown)
         self.last_error = None
         steps = [s for s, _ in self.journal.steps(scan_id)]
-        from ._plan import Plan
-
         plan = Plan(tuple(steps), ())
         self._plan_estimate_s = estimate_duration(plan, recipe, self.devices,
                                                   self.time_scale)["total_s"]
