@@ -1,8 +1,8 @@
 """An open-loop HTTP load generator for the daemon's API (loopback only).
 
-Requests are issued at fixed times ``t0 + i / rate_hz`` by one dispatcher thread and sent
-by a small thread pool over one keep-alive ``httpx.Client``, so a slow response never
-delays the next request. Latency is measured from each request's *scheduled* time to the
+Requests are issued at fixed times ``t0 + i / rate_hz`` by one asyncio dispatcher and sent
+over a few keep-alive HTTP/1.1 connections, so a slow response never delays the next
+request. Latency is measured from each request's *scheduled* time to the
 end of its response: a server that falls behind shows up as latency (queueing included),
 not as a lower request rate.
 
@@ -19,16 +19,15 @@ Usage::
 
 from __future__ import annotations
 
+import asyncio
 import json
+import socket
 import subprocess
 import sys
-import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from urllib.parse import urlsplit
 
-import httpx
 import numpy as np
 
 LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost", "::1"})
@@ -91,8 +90,9 @@ def run_load(url: str, rate_hz: float, duration_s: float, path: str = "/status",
              headers: dict[str, str] | None = None, isolate: bool = False) -> LoadResult:
     """GET ``url + path`` at ``rate_hz`` for ``duration_s`` seconds (open loop) and
     return the latencies. ``url`` must be a loopback address. The run issues exactly
-    ``round(rate_hz * duration_s)`` requests and ends by ``duration_s + timeout_s`` plus a
-    little, whatever the server does. ``isolate``: run in a child process (see above)."""
+    ``round(rate_hz * duration_s)`` requests over at most ``workers`` keep-alive
+    connections and ends by ``duration_s + timeout_s`` plus a little, whatever the server
+    does. ``isolate``: run in a child process (see above)."""
     _check_loopback(url)
     if not 0 < rate_hz * duration_s <= MAX_REQUESTS or not 0 < duration_s <= MAX_DURATION_S:
         raise ValueError(f"run_load: rate_hz={rate_hz}, duration_s={duration_s} out of bounds "
@@ -101,57 +101,146 @@ def run_load(url: str, rate_hz: float, duration_s: float, path: str = "/status",
         args = {"url": url, "rate_hz": rate_hz, "duration_s": duration_s, "path": path,
                 "workers": workers, "timeout_s": timeout_s, "headers": headers}
         return _run_in_child(args, limit_s=duration_s + 2 * timeout_s + 30)
+    return asyncio.run(_load(url, rate_hz, duration_s, path, workers, timeout_s, headers or {}))
+
+
+class _HttpError(Exception):
+    pass
+
+
+class _ClosedError(_HttpError):
+    """The connection ended before a response began."""
+
+
+async def _read_response(reader: asyncio.StreamReader) -> tuple[int, bool]:
+    """One HTTP/1.1 response: (status, whether the server keeps the connection open)."""
+    status_line = await reader.readline()
+    if not status_line:
+        raise _ClosedError("connection closed before the response")
+    parts = status_line.split(b" ", 2)
+    if len(parts) < 2 or not parts[0].startswith(b"HTTP/1."):
+        raise _HttpError(f"bad status line {status_line[:80]!r}")
+    status = int(parts[1])
+    length: int | None = None
+    keep = parts[0] == b"HTTP/1.1"
+    while True:
+        line = await reader.readline()
+        if line in (b"\r\n", b"\n", b""):
+            break
+        name, _, value = line.partition(b":")
+        key = name.strip().lower()
+        if key == b"content-length":
+            length = int(value.strip())
+        elif key == b"connection":
+            keep = value.strip().lower() != b"close"
+        elif key == b"transfer-encoding":
+            raise _HttpError("chunked responses are not expected from /status")
+    if length is None:
+        raise _HttpError(f"HTTP {status} without Content-Length")
+    await reader.readexactly(length)
+    return status, keep
+
+
+async def _load(url: str, rate_hz: float, duration_s: float, path: str, workers: int,
+                timeout_s: float, headers: dict[str, str]) -> LoadResult:
+    # Raw HTTP/1.1 over asyncio streams, not an HTTP client library: on a two-core machine
+    # the client's own CPU (about 1.5 ms a request with httpx) competes with the server it
+    # measures; this one costs a fraction of that.
+    parts = urlsplit(url)
+    host, port = parts.hostname or "127.0.0.1", parts.port or 80
+    base = parts.path.rstrip("/")
+    extra = "".join(f"{k}: {v}\r\n" for k, v in headers.items())
+    request = (f"GET {base}{path} HTTP/1.1\r\nHost: {parts.netloc}\r\n{extra}\r\n").encode()
     n = max(1, round(rate_hz * duration_s))
-    target = url.rstrip("/") + path
     latencies = np.full(n, np.nan)
     error_samples: list[str] = []
     errors = 0
-    lock = threading.Lock()
-    limits = httpx.Limits(max_connections=workers, max_keepalive_connections=workers)
+    idle: list[tuple[asyncio.StreamReader, asyncio.StreamWriter]] = []
+    slots = asyncio.Semaphore(workers)
 
-    with httpx.Client(timeout=timeout_s, limits=limits, headers=headers) as client:
-        # One warm-up request opens a connection, so the first sample is not a TCP connect.
-        client.get(target)
+    async def connect() -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+        reader, writer = await asyncio.open_connection(host, port)
+        sock = writer.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return reader, writer
 
-        def one(i: int, scheduled: float) -> None:
-            nonlocal errors
-            if time.perf_counter() > hard_deadline:  # server stalled: give up, stay bounded
-                with lock:
-                    errors += 1
-                return
+    async def exchange(conn: tuple[asyncio.StreamReader, asyncio.StreamWriter]) -> tuple[int, bool]:
+        conn[1].write(request)
+        return await _read_response(conn[0])
+
+    async def one(i: int, scheduled: float) -> None:
+        nonlocal errors
+        async with slots:
+            why = ""
+            conn = None
+            while idle and conn is None:  # the server closes connections idle too long
+                conn = idle.pop()
+                if conn[0].at_eof():
+                    conn[1].close()
+                    conn = None
             try:
-                response = client.get(target)
+                remaining = hard_deadline - time.perf_counter()
+                if remaining <= 0:  # the server stalled: give up, stay bounded
+                    raise TimeoutError("past the run's deadline")
+                async with asyncio.timeout(min(timeout_s, remaining)):
+                    if conn is None:
+                        conn = await connect()
+                        status, keep = await exchange(conn)
+                    else:
+                        try:
+                            status, keep = await exchange(conn)
+                        except (_ClosedError, ConnectionError):
+                            # A reused connection the server closed as we sent: retry once
+                            # on a new one (a GET is idempotent; RFC 9112, 9.3.1).
+                            conn[1].close()
+                            conn = await connect()
+                            status, keep = await exchange(conn)
                 done = time.perf_counter()
-                ok = response.is_success
-                why = f"HTTP {response.status_code}" if not ok else ""
-            except httpx.HTTPError as exc:
-                done, ok, why = time.perf_counter(), False, f"{type(exc).__name__}: {exc}"
-            if ok:
-                latencies[i] = (done - scheduled) * 1e3
-                return
-            with lock:
+                if 200 <= status < 300:
+                    latencies[i] = (done - scheduled) * 1e3
+                else:
+                    why = f"HTTP {status}"
+                if keep:
+                    idle.append(conn)
+                    conn = None
+            except (OSError, TimeoutError, asyncio.IncompleteReadError, ValueError,
+                    _HttpError) as exc:
+                why = f"{type(exc).__name__}: {exc}"
+            if conn is not None:
+                conn[1].close()
+            if why:
                 errors += 1
                 if len(error_samples) < 5:
                     error_samples.append(why)
 
-        max_lag = 0.0
-        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="loadgen") as pool:
-            t0 = time.perf_counter() + 0.01
-            hard_deadline = t0 + duration_s + timeout_s
-            for i in range(n):
-                scheduled = t0 + i / rate_hz
-                wait = scheduled - time.perf_counter()
-                if wait > 0:
-                    time.sleep(wait)
-                max_lag = max(max_lag, time.perf_counter() - scheduled)
-                pool.submit(one, i, scheduled)
-            # The pool's exit waits for the last responses; each is bounded by timeout_s.
-        wall_s = time.perf_counter() - t0
-
+    # One warm-up request opens a connection, so the first sample is not a TCP connect.
+    warm = await asyncio.wait_for(connect(), timeout_s)
+    _, keep = await asyncio.wait_for(exchange(warm), timeout_s)
+    if keep:
+        idle.append(warm)
+    else:
+        warm[1].close()
+    t0 = time.perf_counter() + 0.01
+    hard_deadline = t0 + duration_s + timeout_s
+    max_lag = 0.0
+    tasks = []
+    for i in range(n):
+        scheduled = t0 + i / rate_hz
+        wait = scheduled - time.perf_counter()
+        if wait > 0:
+            await asyncio.sleep(wait)
+        max_lag = max(max_lag, time.perf_counter() - scheduled)
+        tasks.append(asyncio.create_task(one(i, scheduled)))
+    await asyncio.gather(*tasks)  # each is bounded by the deadline
+    wall_s = time.perf_counter() - t0
+    for _, writer in idle:
+        writer.close()
     got = latencies[~np.isnan(latencies)]
-    return LoadResult(url=target, rate_hz=rate_hz, duration_s=duration_s, sent=n,
-                      latencies_ms=got.tolist(), errors=errors, error_samples=error_samples,
-                      wall_s=wall_s, max_dispatch_lag_ms=max_lag * 1e3)
+    return LoadResult(url=url.rstrip("/") + path, rate_hz=rate_hz, duration_s=duration_s,
+                      sent=n, latencies_ms=got.tolist(), errors=errors,
+                      error_samples=error_samples, wall_s=wall_s,
+                      max_dispatch_lag_ms=max_lag * 1e3)
 
 
 def _run_in_child(args: dict[str, object], limit_s: float) -> LoadResult:

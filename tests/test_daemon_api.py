@@ -28,6 +28,7 @@ from lightslab.daemon._events import EventLog
 from lightslab.daemon._models import (
     DaemonError,
     DaemonState,
+    DeviceHealth,
     Event,
     NotFound,
     RecipeError,
@@ -264,6 +265,33 @@ def test_remote_reads_with_token(remote_client: TestClient, service: FakeService
     assert remote_client.get("/scans", headers=AUTH).json() == []
     assert remote_client.get("/scans/nope", headers=AUTH).status_code == 404
     assert remote_client.post("/pause", headers=AUTH).status_code == 200
+
+
+def test_status_fast_path_matches_the_route(client: TestClient, remote_client: TestClient,
+                                            service: FakeService) -> None:
+    """Loopback GET /status skips FastAPI; its body must be what the documented route
+    (served to a remote client with the token) returns, for a busy status too."""
+    service._status = Status(state=DaemonState.SCANNING, scan_id="s1", images_done=17,
+                             images_total=256, eta_s=12.5, eta_source="measured",
+                             grid_index=(2, 3), orientation=2, orientations=4, step=17,
+                             steps=256, message="scanning", updated_at=1.7e9,
+                             devices=[DeviceHealth(name="x", backend="grbl", ok=False,
+                                                   detail="alarm 9 \u00b5")])
+    fast = client.get("/status", params={"ignored": "1"})
+    routed = remote_client.get("/status", headers=AUTH)
+    assert fast.status_code == routed.status_code == 200
+    assert fast.headers["content-type"].startswith("application/json")
+    assert fast.json() == routed.json()
+    assert Status.model_validate(fast.json()) == service._status
+    assert client.post("/status").status_code == 405  # only GET takes the fast path
+
+
+def test_status_fast_path_bug_is_500(service: FakeService) -> None:
+    def broken() -> Status:
+        raise RuntimeError("bug in status()")
+    service.status = broken  # type: ignore[method-assign]
+    with TestClient(create_app(service, TOKEN), raise_server_exceptions=False) as c:
+        assert c.get("/status").status_code == 500
 
 
 # --- errors -------------------------------------------------------------------------------

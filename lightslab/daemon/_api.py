@@ -10,7 +10,9 @@ body), 400 (any other :class:`DaemonError`), 413 (body over 1 MiB).
 
 Service calls are synchronous, so the endpoints are plain ``def`` and run in the
 threadpool; the SSE streams poll ``events_since`` in worker threads of their own limiter so
-that open streams never take the threads ``GET /status`` needs.
+that open streams never take the threads ``GET /status`` needs. ``GET /status`` from a
+loopback client skips FastAPI altogether (:class:`_StatusFastPath`), and uvicorn runs on
+uvloop with the httptools parser: a client polling status costs the scan little CPU.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sse_starlette import EventSourceResponse, ServerSentEvent
 from starlette.routing import Match
 
-from ._auth import auth_dependencies, ensure_token
+from ._auth import auth_dependencies, ensure_token, is_loopback
 from ._models import (
     DaemonError,
     Event,
@@ -149,6 +151,31 @@ async def _event_stream(service: Service, last_id: int, first: Event | None,
                 last_id = event.id
         if not batch and time.monotonic() - started < POLL_S / 10:
             await anyio.sleep(POLL_S / 10)  # a service that does not wait must not spin us
+
+
+class _StatusFastPath:
+    """``GET /status`` from a loopback client (which needs no token), answered before
+    FastAPI's routing, dependency solving and response-model validation. Those cost about
+    0.2 ms of CPU a request, and under a client polling at 200 Hz during a scan in the same
+    process that CPU and the interpreter lock it holds are taken from the scan. The body is
+    the same ``Status`` JSON the route returns; every other request goes to the app (and
+    the route still documents ``/status`` in the OpenAPI schema)."""
+
+    def __init__(self, app: Any, service: Service) -> None:
+        self.app = app
+        self.service = service
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] == "http" and scope["path"] == "/status" and scope["method"] == "GET":
+            client = scope.get("client")
+            if is_loopback(client[0] if client else None):
+                body = self.service.status().model_dump_json().encode()
+                await send({"type": "http.response.start", "status": 200,
+                            "headers": [(b"content-type", b"application/json"),
+                                        (b"content-length", str(len(body)).encode())]})
+                await send({"type": "http.response.body", "body": body})
+                return
+        await self.app(scope, receive, send)
 
 
 def create_app(service: Service, token: str, *, shutdown: threading.Event | None = None) -> FastAPI:
@@ -270,6 +297,7 @@ def create_app(service: Service, token: str, *, shutdown: threading.Event | None
         return schema
 
     app.openapi = openapi
+    app.add_middleware(_StatusFastPath, service=service)
     return app
 
 
@@ -331,6 +359,7 @@ def _make_server(service: Service, token: str, host: str, port: int) -> _Server:
     # host program's logging setup stays as it is (uvicorn logs warnings and errors only).
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False,
                             log_config=None, lifespan="off", server_header=False,
+                            loop="uvloop", http="httptools",
                             timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
     return _Server(config, shutdown)
 

@@ -9,6 +9,7 @@ made by the REST layer), ``STATE_DIR/scans/`` (relative recipe outputs). Times: 
 from __future__ import annotations
 
 import datetime as _dt
+import gc
 import logging
 import threading
 import time
@@ -201,6 +202,11 @@ class DaemonService:
         except DeviceError as exc:
             self._fault(exc)
             return
+        # What is alive now (modules, the rig, the twins, the scene) lives as long as the
+        # daemon: frozen, a full collection does not walk it, and such a walk (~0.1 s here)
+        # would stall the scan and every /status client at once.
+        gc.collect()
+        gc.freeze()
         if latest is not None:
             self._send("found_interrupted", f"{len(unfinished)} interrupted scan(s), "
                        f"latest {latest.id} at {latest.images_done}/{latest.images_total}")

@@ -28,8 +28,6 @@ import threading
 import time
 from dataclasses import dataclass
 
-import numpy as np
-
 from ._faults import FaultInjector, Pty
 from ._plant import MotionPlant
 
@@ -81,14 +79,16 @@ RPM2_PER_UNIT = 214.577
 TICKS_PER_RAD = 4096.0 / (2.0 * math.pi)
 
 
-def _crc_table() -> np.ndarray:
-    table = np.zeros(256, dtype=np.uint16)
+def _crc_table() -> tuple[int, ...]:
+    # Plain ints: indexing a numpy table from the per-byte loop costs several times more,
+    # and the twin runs in the daemon's process, on the scan's interpreter lock.
+    table = []
     for i in range(256):
         crc = i << 8
         for _ in range(8):
             crc = ((crc << 1) ^ 0x8005) if crc & 0x8000 else (crc << 1)
-        table[i] = crc & 0xFFFF
-    return table
+        table.append(crc & 0xFFFF)
+    return tuple(table)
 
 
 _CRC_TABLE = _crc_table()
@@ -99,7 +99,7 @@ def crc16(data: bytes | bytearray) -> int:
     crc = 0
     table = _CRC_TABLE
     for byte in data:
-        crc = ((crc << 8) ^ int(table[((crc >> 8) ^ byte) & 0xFF])) & 0xFFFF
+        crc = ((crc << 8) ^ table[((crc >> 8) ^ byte) & 0xFF]) & 0xFFFF
     return crc
 
 
