@@ -130,10 +130,15 @@ def _compress_and_view(lf: Any, out: Path, frames: int, written: list[Path]) -> 
     console.print(f"compressed -> {lfz}: {res.ratio:.0f}:1, {res.psnr_db:.1f} dB, "
                   f"{time.perf_counter() - t0:.1f} s")
     source = load_lfz(lfz)
-    t0 = time.perf_counter()
     cams = orbit_cameras(lf, frames, 256)
-    imgs = [render_camera(source, cam, "uvst") for cam in cams]
-    ms = 1e3 * (time.perf_counter() - t0) / max(1, frames)
+    # The first frame compiles the renderer on a fresh install (numba caches it after), so
+    # it is timed apart: the per-frame figure is what flying through costs.
+    t0 = time.perf_counter()
+    imgs = [render_camera(source, cams[0], "uvst")]
+    first_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    imgs += [render_camera(source, cam, "uvst") for cam in cams[1:]]
+    ms = 1e3 * (time.perf_counter() - t0) / (len(cams) - 1) if len(cams) > 1 else 1e3 * first_s
     gif = out / "sim_orbit_from_lfz.gif"
     write_video(gif, np.stack(imgs), 12.0)
     p = out / "sim_view_from_lfz.png"
@@ -141,7 +146,8 @@ def _compress_and_view(lf: Any, out: Path, frames: int, written: list[Path]) -> 
     nv, nu = lf.slabs[0].shape[:2]
     q = out / "sim_uv_between_samples_uvst_from_lfz.png"
     write_image(q, render_uv_view(source, (nv - 1) / 2, (nu - 1) / 2, 0, "uvst"))
-    console.print(f"rendered {frames} orbit frames from the .lfz at {ms:.1f} ms/frame")
+    console.print(f"rendered {frames} orbit frames from the .lfz at {ms:.1f} ms/frame "
+                  f"(the first, compiling the renderer if it was not cached: {first_s:.1f} s)")
     written += [lfz, p, q, gif]
 
 
@@ -204,7 +210,7 @@ def _lego(out: Path, frames: int, written: list[Path]) -> None:
 
 def demo_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="output folder")] = Path("out/demo"),
-    frames: Annotated[int, typer.Option("--frames", help="orbit frames")] = 24,
+    frames: Annotated[int, typer.Option("--frames", min=1, help="orbit frames")] = 24,
     time_scale: Annotated[float, typer.Option(
         "--time-scale", help="simulated-time speed-up of the sim rig's twins")] = 20.0,
 ) -> None:
