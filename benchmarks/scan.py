@@ -468,6 +468,10 @@ def summarise(sc: Scenario, rounds: list[dict[str, Any]], rig: Path) -> dict[str
         "excess_vs_bare_ms": 1e3 * (wall - bare["wall_s"]) / n if bare else None,
         "engine": engine,
         "estimate": est, "estimate_err_pct": 100.0 * (est["total_s"] - wall) / wall,
+        # Against each round too: the scans that are CPU-bound vary from run to run.
+        "estimate_err_range_pct": [100.0 * (est["total_s"] - w) / w for w in
+                                   (max(r["daemon"]["wall_s"] for r in rounds),
+                                    min(r["daemon"]["wall_s"] for r in rounds))],
         "model_sim_ms_per_image": 1e3 * sc.time_scale
         * (sim["move_s"] + sim["settle_s"] + sim["capture_s"]) / n,
         "eta": eta, "fit": fit, "trend": trend(run["timings"]),
@@ -621,7 +625,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     f"of {args.repeat}; parts in ms per image; vs bare = daemon / bare drivers, excess = "
                     "their difference per image)")
     for col in ("scan", "images", "wall s", "bare s", "vs bare", "excess", "move", "settle",
-                "capture", "reproj", "store", "overhead", "estimate s", "est err"):
+                "capture", "reproj", "store", "overhead", "estimate s", "est err",
+                "per round"):
         t.add_column(col, justify="left" if col == "scan" else "right")
     for r in rows:
         t.add_row(r["label"], str(r["images"]), f"{r['wall_s']:.1f}",
@@ -631,7 +636,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                   f"{r['move_ms']:.1f}", f"{r['settle_ms']:.1f}", f"{r['capture_ms']:.1f}",
                   f"{r['reprojection_ms']:.1f}", f"{r['store_ms']:.1f}",
                   f"{r['overhead_ms']:.1f}", f"{r['estimate']['total_s']:.1f}",
-                  f"{r['estimate_err_pct']:+.1f} %")
+                  f"{r['estimate_err_pct']:+.1f} %",
+                  "{:+.1f}..{:+.1f} %".format(*r["estimate_err_range_pct"]))
     console.print(t)
     return result
 
