@@ -285,7 +285,7 @@ class StepCosts:
     #: write, a GRBL line and its ``ok``, the Dynamixel torque reads and sync write), the
     #: twins' start lag, the settle poll's latency (status round trips every 4 ms), the
     #: position read-back.
-    move_overhead_s: float = 0.020
+    move_overhead_s: float = 0.017
     #: Latency per capture beyond the frame wait: dropping the stale buffers, rendering
     #: the frame (the sim camera renders at the rig camera's resolution), colour conversion.
     capture_overhead_s: float = 0.010
@@ -315,6 +315,13 @@ class StepCosts:
     #: the runner's cache of :attr:`keystone_cache` maps.
     keystone_build_cpu_s: float = 0.007
     keystone_build_cpu_s_per_msample: float = 0.2
+    #: The share of a keystone build's CPU that the next step waits for on top of its
+    #: share of the cores: a build holds the interpreter lock in many short stretches
+    #: (numpy on small arrays, the lens projection) that the step loop's device traffic
+    #: queues behind. Measured as the step time a build adds (scans with a cache of one
+    #: map against the default cache, 256^2 st at 100x: 7.6 ms a build, of which the
+    #: cores account for 3).
+    keystone_build_serial_share: float = 0.23
     #: Once per scan: the runner's start (store opened, camera configured) and its finish
     #: (pool drained, store metadata, journal states), besides the last images and the park.
     scan_fixed_s: float = 0.15
@@ -405,7 +412,8 @@ def estimate_duration(plan: Plan, recipe: Recipe, devices: RigDevices, time_scal
       traffic, the settle poll, and the pool's work on an image: reprojection, a keystone
       map for each uv pose not in the runner's cache, the store) spread over
       :attr:`StepCosts.cpu_cores` exceeds the step's latency above (a smooth maximum of
-      the two; see :class:`StepCosts`).
+      the two; see :class:`StepCosts`), plus the part of the previous image's keystone
+      build that holds the interpreter lock (:attr:`StepCosts.keystone_build_serial_share`).
     * **pipeline**: the pool (``recipe.reprojection.workers`` threads) overlaps the next
       move; the step loop waits only when more than twice that many images are in flight
       (simulated FIFO, each image holding a worker for its CPU work plus the disk waits).
@@ -440,7 +448,7 @@ def estimate_duration(plan: Plan, recipe: Recipe, devices: RigDevices, time_scal
     done_at: list[float] = []  # when each image is committed
     start = clock = c.scan_fixed_s / 2  # the runner's start; the other half at the finish
     move = settle = capture = overhead = contention = stall = 0.0
-    work_prev = 0.0  # the pool's CPU on the previous image overlaps this step
+    work_prev = serial_prev = 0.0  # the pool's CPU on the previous image overlaps this step
     for i, s in enumerate(plan.steps):
         pose = s.pose()
         motion = max((trapezoid_s(pose[n] - prev[n], *prof[n]) for n in prof), default=0.0)
@@ -449,13 +457,14 @@ def estimate_duration(plan: Plan, recipe: Recipe, devices: RigDevices, time_scal
         cap = frame_wait_s + c.capture_overhead_s
         latency = m + dwell_s + cap + c.step_overhead_s
         cpu = (c.step_cpu_s + c.poll_cpu_share * m + work_prev) / cores
-        extra = _softmax(latency, cpu) - latency
+        extra = _softmax(latency, cpu) - latency + serial_prev
         if first_scan and i == 0:
             cap += c.first_capture_s
         move, settle, capture = move + m, settle + dwell_s, capture + cap
         overhead, contention = overhead + c.step_overhead_s, contention + extra
         clock += m + dwell_s + cap + c.step_overhead_s + extra
         work_prev = pool_cpu + (build_cpu if builds[i] else 0.0)
+        serial_prev = c.keystone_build_serial_share * build_cpu if builds[i] else 0.0
         w = min(range(workers), key=free.__getitem__)  # the earliest free worker takes it
         free[w] = max(free[w], clock) + work_prev + c.store_io_s
         done_at.append(free[w])
