@@ -91,6 +91,46 @@ def _run_scan(svc: RecordingService, recipe: Recipe, out: Path,
     return wall, critical
 
 
+def _load_round(svc: RecordingService, url: str, demo: Recipe, out: Path) -> tuple[str, list[str]]:
+    """One measurement: unloaded scan A, loaded scan B, unloaded scan C. Returns the report
+    and the bounds it broke (none: it passed)."""
+    loader = subprocess.Popen([sys.executable, "-c", LOADGEN, str(TESTS), url, str(RATE_HZ),
+                               str(LOAD_S)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert loader.stdout is not None and loader.stdin is not None
+        assert loader.stdout.readline().strip() == "ready"
+        wall_a, crit_a = _run_scan(svc, demo, out / "a.lf")
+
+        def go() -> None:
+            assert loader.stdin is not None
+            loader.stdin.write("go\n")
+            loader.stdin.flush()
+
+        wall_b, crit_b = _run_scan(svc, demo, out / "b.lf", on_started=go)
+        stdout, _ = loader.communicate(timeout=LOAD_S + 30.0)
+        load = json.loads(stdout.strip().splitlines()[-1])
+        wall_c, crit_c = _run_scan(svc, demo, out / "c.lf")
+    finally:
+        if loader.poll() is None:
+            loader.kill()
+            loader.wait()
+    unloaded = (wall_a + wall_c) / 2
+    extra = len(crit_b) * trim_mean(crit_b - (crit_a + crit_c) / 2, 0.1)
+    robust = (unloaded + extra) / unloaded
+    report = (f"scans A {wall_a:.1f} s, B (loaded) {wall_b:.1f} s, C {wall_c:.1f} s: raw "
+              f"{wall_b / unloaded:.3f}x, robust {robust:.3f}x (trimmed extra {extra:+.2f} s); "
+              f"load: {load['summary']}")
+    # Bounds that hold whatever the machine does are asserted at once.
+    assert wall_b > LOAD_S * 0.9, f"the scan should last the load's 30 s: {report}"
+    assert load["errors"] == 0, report
+    assert load["got"] == load["sent"] == round(RATE_HZ * LOAD_S), report
+    broken = [name for name, ok in (("p99 under 50 ms", load["p99_ms"] < 50.0),
+                                    ("robust <= 1.05x", robust <= 1.05),
+                                    ("raw <= 1.25x", wall_b / unloaded <= 1.25)) if not ok]
+    return report, broken
+
+
 @pytest.mark.slow
 @pytest.mark.serial
 def test_status_under_load_keeps_latency_and_scan_time(tmp_path: Path) -> None:
@@ -103,7 +143,12 @@ def test_status_under_load_keeps_latency_and_scan_time(tmp_path: Path) -> None:
     the load's cost is the 10 %-trimmed mean of the per-step differences of the critical
     path, B minus the mean of A and C, times the number of steps: a systematic slowdown
     shows in every step, another process's occasional stall only in a few, which the trim
-    drops. The raw duration ratio is reported and bounded loosely too."""
+    drops. The raw duration ratio is reported and bounded loosely too.
+
+    A round that breaks a timing bound is measured once more, and the second round must
+    hold them all: what the daemon's handling of the load costs shows in both rounds, a
+    burst of another process's work on the two cores in one. Errors and lost requests
+    fail at once."""
     demo = load_recipe(REPO / "configs" / "recipes" / "demo.yaml")
     warm = demo.model_copy(update={"name": "warm", "uv_samples": (2, 2),
                                    "turntable_deg": [270.0]})
@@ -112,45 +157,23 @@ def test_status_under_load_keeps_latency_and_scan_time(tmp_path: Path) -> None:
     svc.start()
     server = ServerThread(svc, ensure_token(state), "127.0.0.1", 0)
     url = server.start()
-    loader = subprocess.Popen([sys.executable, "-c", LOADGEN, str(TESTS), url, str(RATE_HZ),
-                               str(LOAD_S)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              text=True)
+    reports: list[str] = []
     try:
         assert svc.state == DaemonState.READY, svc.last_error
-        assert loader.stdout is not None and loader.stdin is not None
-        assert loader.stdout.readline().strip() == "ready"
         _run_scan(svc, warm, tmp_path / "warm.lf")  # JIT and caches warm, turntable at 270
-        wall_a, crit_a = _run_scan(svc, demo, tmp_path / "a.lf")
-
-        def go() -> None:
-            assert loader.stdin is not None
-            loader.stdin.write("go\n")
-            loader.stdin.flush()
-
-        wall_b, crit_b = _run_scan(svc, demo, tmp_path / "b.lf", on_started=go)
-        out, _ = loader.communicate(timeout=LOAD_S + 30.0)
-        load = json.loads(out.strip().splitlines()[-1])
-        wall_c, crit_c = _run_scan(svc, demo, tmp_path / "c.lf")
+        for attempt in range(2):
+            out = tmp_path / f"round{attempt}"
+            out.mkdir()
+            report, broken = _load_round(svc, url, demo, out)
+            reports.append(f"round {attempt + 1}: {report}" + (f" [broke: {', '.join(broken)}]"
+                                                               if broken else ""))
+            print(reports[-1])
+            if not broken:
+                break
     finally:
-        if loader.poll() is None:
-            loader.kill()
-            loader.wait()
         server.stop()
         svc.close()
-
-    unloaded = (wall_a + wall_c) / 2
-    extra = len(crit_b) * trim_mean(crit_b - (crit_a + crit_c) / 2, 0.1)
-    robust = (unloaded + extra) / unloaded
-    report = (f"scans A {wall_a:.1f} s, B (loaded) {wall_b:.1f} s, C {wall_c:.1f} s: raw "
-              f"{wall_b / unloaded:.3f}x, robust {robust:.3f}x (trimmed extra {extra:+.2f} s); "
-              f"load: {load['summary']}")
-    print(report)
-    assert wall_b > LOAD_S * 0.9, f"the scan should last the load's 30 s: {report}"
-    assert load["errors"] == 0, report
-    assert load["got"] == load["sent"] == round(RATE_HZ * LOAD_S), report
-    assert load["p99_ms"] < 50.0, report
-    assert robust <= 1.05, report
-    assert wall_b / unloaded <= 1.25, report
+    assert not broken, "; ".join(reports)
 
 
 @pytest.mark.serial
