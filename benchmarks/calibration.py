@@ -46,14 +46,20 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float(10 * np.log10(255.0**2 / max(mse, 1e-12)))
 
 
-def timed(fn: Any, repeat: int) -> float:
+def timed_spread(fn: Any, repeat: int) -> tuple[float, float]:
+    """Median ms of ``repeat`` calls after a warm-up, and their (max - min) / median."""
     fn()
     ts = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1e3)
+    med = float(np.median(ts))
+    return med * 1e3, float((max(ts) - min(ts)) / med)
+
+
+def timed(fn: Any, repeat: int) -> float:
+    return timed_spread(fn, repeat)[0]
 
 
 def bench_filters(repeat: int) -> dict[str, Any]:
@@ -104,11 +110,12 @@ def bench_filters(repeat: int) -> dict[str, Any]:
         for f in FILTERS:
             r: dict[str, Any] = {}
             fast = km.apply(img, f, exact=False)
-            r["ms_fast"] = timed(lambda f=f, km=km, img=img: km.apply(img, f, exact=False), repeat)
+            r["ms_fast"], r["ms_fast_spread"] = timed_spread(
+                lambda f=f, km=km, img=img: km.apply(img, f, exact=False), repeat)
             r["psnr_fast_db"] = psnr(fast[v], tex[v])
             if f != "area":
                 ex = km.apply(img, f, exact=True)
-                r["ms_exact"] = timed(
+                r["ms_exact"], r["ms_exact_spread"] = timed_spread(
                     lambda f=f, km=km, img=img: km.apply(img, f, exact=True), max(3, repeat // 3)
                 )
                 r["psnr_exact_db"] = psnr(ex[v], tex[v])
@@ -233,6 +240,7 @@ def bench_poses(counts: tuple[int, ...], noise_px: float, seeds: int = 3) -> dic
             "uncertainty_px_rms": float(np.sqrt(np.mean(unc2))),
             "focal_error_pct": float(np.mean(ferr)),
             "draws": seeds,
+            "solve_spread": float((max(times) - min(times)) / np.median(times)),
         }
     base = out[str(counts[0])]["solve_s"]
     for r in out.values():
@@ -277,6 +285,7 @@ def main() -> None:
     results["poses"] = bench_poses(counts, noise)
     results["models"] = bench_models(30, noise)
     results["noise_px"] = noise
+    results["repeat"] = repeat
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(results, fh, indent=2)

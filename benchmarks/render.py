@@ -2,9 +2,14 @@
 
 For each mode: median ms per frame over >= 20 frames for the compiled kernel and, in the
 same run, for the plain vectorised-numpy renderer (the baseline), their ratio, and PSNR
-against exact ray evaluation of the analytic scene the slabs were sampled from.
+against exact ray evaluation of the analytic scene the slabs were sampled from. Then the
+synthetic aperture (uvst, N x N uv samples per pixel, focused on st; ``--apertures``):
+ms per frame, its ratio to aperture 1 measured in the same run, and PSNR against the same
+exact (pinhole) rays. Each time's spread over its frames, (max - min) / median, is in the
+JSON.
 
     .venv/bin/python benchmarks/render.py [--json out/bench/render.json] [--frames 20]
+        [--quick] [--apertures 1,2,3,4]
 """
 
 from __future__ import annotations
@@ -63,13 +68,19 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
-def median_ms(fn, frames: int) -> float:  # type: ignore[no-untyped-def]
+def timed_ms(fn, frames: int) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """Median ms over ``frames`` calls and the spread (max - min) / median."""
     times = []
     for _ in range(frames):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+    med = float(np.median(times))
+    return 1e3 * med, float((max(times) - min(times)) / med)
+
+
+def median_ms(fn, frames: int) -> float:  # type: ignore[no-untyped-def]
+    return timed_ms(fn, frames)[0]
 
 
 def main() -> None:
@@ -80,7 +91,11 @@ def main() -> None:
     ap.add_argument("--uv", type=int, default=32)
     ap.add_argument("--st", type=int, default=256)
     ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--apertures", default="1,2,3,4", help="synthetic apertures to time")
+    ap.add_argument("--quick", action="store_true", help="5 frames (2 for the baseline)")
     args = ap.parse_args()
+    if args.quick:
+        args.frames, args.baseline_frames = min(args.frames, 5), min(args.baseline_frames, 2)
     console = Console()
     import numba
 
@@ -93,8 +108,9 @@ def main() -> None:
     modes: dict[str, dict[str, float]] = {}
     for mode in ("nearest", "uv", "uvst"):
         render_camera(lf, cam, mode)
-        ms = median_ms(lambda m=mode: render_camera(lf, cam, m), args.frames)
-        base_ms = median_ms(lambda m=mode: render_camera_numpy(lf, cam, m), args.baseline_frames)
+        ms, ms_spread = timed_ms(lambda m=mode: render_camera(lf, cam, m), args.frames)
+        base_ms, base_spread = timed_ms(lambda m=mode: render_camera_numpy(lf, cam, m),
+                                        args.baseline_frames)
         img = render_camera(lf, cam, mode)
         modes[mode] = {
             "ms_per_frame": round(ms, 3),
@@ -102,9 +118,24 @@ def main() -> None:
             "speedup_vs_baseline": round(base_ms / ms, 2),
             "psnr_db": round(psnr(img, truth), 2),
             "psnr_vs_baseline_db": round(psnr(img, render_camera_numpy(lf, cam, mode)), 2),
+            "spread": round(ms_spread, 3),
+            "baseline_spread": round(base_spread, 3),
         }
+    apertures: dict[str, dict[str, float]] = {}
+    for a in (int(x) for x in args.apertures.split(",") if x.strip()):
+        render_camera(lf, cam, "uvst", aperture=a)
+        ms, ms_spread = timed_ms(lambda a=a: render_camera(lf, cam, "uvst", aperture=a),
+                                 args.frames)
+        apertures[str(a)] = {"ms_per_frame": round(ms, 3), "spread": round(ms_spread, 3),
+                             "psnr_db": round(psnr(render_camera(lf, cam, "uvst", aperture=a),
+                                                   truth), 2)}
+    if "1" in apertures:
+        for r in apertures.values():
+            r["ratio_vs_aperture_1"] = round(r["ms_per_frame"] / apertures["1"]["ms_per_frame"],
+                                             3)
     result = {
         "modes": modes,
+        "apertures": apertures,
         "cores": os.cpu_count(),
         "threads": numba.get_num_threads(),
         "frame": [args.size, args.size],
@@ -114,6 +145,14 @@ def main() -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2))
+    at = Table(title=f"synthetic aperture (uvst, N x N uv samples, focused on st), "
+                     f"{args.size}x{args.size}")
+    for col in ("aperture", "ms/frame", "x aperture 1", "PSNR vs truth dB"):
+        at.add_column(col, justify="right")
+    for a, r in apertures.items():
+        at.add_row(a, f"{r['ms_per_frame']:.2f}", f"{r.get('ratio_vs_aperture_1', 1.0):.2f}",
+                   f"{r['psnr_db']:.2f}")
+    console.print(at)
     table = Table(
         title=f"render {args.size}x{args.size}, 4 slabs {args.uv}^2 x {args.st}^2, "
         f"{result['threads']} threads on {result['cores']} cores"

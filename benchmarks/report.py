@@ -1,26 +1,35 @@
-"""The accuracy-versus-time report: every benchmark's measured rows in one table and plot.
+"""The accuracy-against-time report: every benchmark's measured rows, knob by knob, each
+with a table of time against error and a plot with its Pareto front marked.
 
-Reads the JSON files the benchmarks wrote (render, sim, calibration, compression,
-drivers) from ``--dir`` and writes ``report.md`` and ``report.png`` there. Missing files
-are listed, never invented. Nothing here measures: it only collates measurements.
+Reads the JSON files the benchmarks wrote into ``--dir`` (render, viewer, compression,
+compression_views, calibration, report_compression, report_scan, sim, drivers, scan) and
+``report_runs.json`` (how each benchmark ran: written by ``lightslab report``), and writes
+there ``report.md`` (plots as ``plots/*.png``), a self-contained ``report.html`` (plots
+embedded) and ``report.png`` (the summary plot). Missing files are listed, never invented.
+Nothing here measures: it only collates measurements.
 
     .venv/bin/python benchmarks/report.py --dir out/bench
+
+``lightslab report --out DIR [--quick]`` runs the benchmarks and then this.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import math
+import re
+import sys
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
-Row = dict[str, Any]
+from report_html import write_html, write_md
+from report_knobs import MAKERS
+from report_model import Knob, machine
+from report_plot import knob_png
 
 
 def _load(d: Path, name: str) -> dict[str, Any] | None:
@@ -28,163 +37,106 @@ def _load(d: Path, name: str) -> dict[str, Any] | None:
     return json.loads(p.read_text()) if p.is_file() else None
 
 
-def render_rows(r: dict[str, Any]) -> list[Row]:
-    return [
-        {
-            "area": "viewer",
-            "what": f"render 512x512 {m}",
-            "ms": v["ms_per_frame"],
-            "accuracy": v["psnr_db"],
-            "unit": "dB vs exact rays",
-            "baseline_ms": v["baseline_ms_per_frame"],
-        }
-        for m, v in r["modes"].items()
-    ]
+def collect(d: Path) -> tuple[list[Knob], list[str]]:
+    """Every knob the JSON in ``d`` holds, and what is missing or unreadable."""
+    data = {name: _load(d, name) for name in MAKERS}
+    present = {k: v for k, v in data.items() if v is not None}
+    knobs: list[Knob] = []
+    missing = []
+    for name, make in MAKERS.items():
+        if name not in present:
+            missing.append(name)
+            continue
+        try:
+            knobs += make(present[name], present)
+        except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
+            missing.append(f"{name} (unreadable: {type(exc).__name__}: {exc})")
+    return knobs, missing
 
 
-def sim_rows(r: dict[str, Any]) -> list[Row]:
-    rows = [
-        {"area": "simulation", "what": f"frame {k} px", "ms": v, "accuracy": None, "unit": ""}
-        for k, v in r["frame_ms"].items()
-    ]
-    rows += [
-        {"area": "simulation", "what": f"effect {k}", "ms": v, "accuracy": None, "unit": ""}
-        for k, v in r["effects_ms"].items()
-    ]
-    return rows
+def _slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
 
 
-def calibration_rows(r: dict[str, Any]) -> list[Row]:
-    rows: list[Row] = []
-    for case, c in r.get("filters", {}).get("cases", {}).items():
-        for f, v in c.get("filters", {}).items():
-            rows.append(
-                {
-                    "area": "keystone",
-                    "what": f"{f} ({case})",
-                    "ms": v.get("ms_fast"),
-                    "accuracy": v.get("psnr_fast_db"),
-                    "unit": "dB vs exact",
-                }
-            )
-    for n, p in r.get("poses", {}).items():
-        rows.append(
-            {
-                "area": "intrinsics",
-                "what": f"{n} board poses",
-                "ms": 1e3 * p["solve_s"],
-                "accuracy": p["true_error_px_rms"],
-                "unit": "px RMS projection error",
-            }
-        )
-    for name, m in r.get("models", {}).items():
-        rows.append(
-            {
-                "area": "intrinsics",
-                "what": f"lens model {name}",
-                "ms": 1e3 * m["solve_s"],
-                "accuracy": m["true_error_px_rms"],
-                "unit": "px RMS projection error",
-            }
-        )
-    return rows
+def summary_png(knobs: list[Knob], path: Path) -> None:
+    """Every knob's time relative to its fastest setting against its PSNR, front in colour
+    (the knobs that measure PSNR), so one picture shows what accuracy costs everywhere."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for i, k in enumerate(k for k in knobs if "PSNR" in k.accuracy_unit):
+        pts = [p for p in k.points if math.isfinite(p.time) and math.isfinite(p.accuracy)
+               and p.time > 0]
+        if not pts:
+            continue
+        t0 = min(p.time for p in pts)
+        fr = sorted((p for p in pts if not p.dominated), key=lambda p: p.time)
+        ax.plot([p.time / t0 for p in fr], [p.accuracy for p in fr], "-o", ms=4,
+                color=f"C{i % 10}", label=k.name)
+        dom = [p for p in pts if p.dominated]
+        ax.scatter([p.time / t0 for p in dom], [p.accuracy for p in dom], s=10,
+                   color=f"C{i % 10}", alpha=0.3)
+    ax.set_xscale("log")
+    ax.set_xlabel("time / the knob's fastest setting (log)")
+    ax.set_ylabel("PSNR (dB)")
+    ax.set_title("What accuracy costs in time: Pareto fronts (faint: never worth it)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
-def compression_rows(r: dict[str, Any]) -> list[Row]:
-    rows: list[Row] = []
-    for x in r.get("rows", []):
-        t = x.get("encode_s")
-        rows.append(
-            {
-                "area": f"compression {x['dataset']}",
-                "what": f"{x['codec']} {x['ratio']:.0f}:1",
-                "ms": None if t is None else 1e3 * t,
-                "accuracy": x["psnr_db"],
-                "unit": "dB (encode ms)",
-            }
-        )
-    for s in r.get("speed", []):
-        rows.append(
-            {
-                "area": f"compression {s['dataset']}",
-                "what": f"render from .lfz ({s['file']})",
-                "ms": s.get("render_ms"),
-                "accuracy": None,
-                "unit": f"x{s.get('render_vs_raw', math.nan):.2f} raw",
-            }
-        )
-    return rows
-
-
-def drivers_rows(r: dict[str, Any]) -> list[Row]:
-    return [
-        {
-            "area": "drivers",
-            "what": x["protocol"],
-            "ms": x["ms"],
-            "accuracy": None,
-            "unit": f"x{x['ratio']:.1f} loopback",
-        }
-        for x in r.get("latency", [])
-    ]
+def report(d: Path, meta: dict[str, Any] | None = None) -> tuple[Path, Path]:
+    """Collate ``d``'s JSON into ``d/report.md`` and ``d/report.html``."""
+    knobs, missing = collect(d)
+    runs = _load(d, "report_runs") or {}
+    meta = {"machine": runs.get("machine") or machine(),
+            "date": runs.get("date") or dt.date.today().isoformat(),
+            "command": runs.get("command") or f"python benchmarks/report.py --dir {d}",
+            "wall_s": runs.get("wall_s"), "steps": runs.get("steps", []), **(meta or {})}
+    failed = {s["name"] for s in meta["steps"] if s["rc"] != 0}
+    ran = {s["name"] for s in meta["steps"]}
+    if meta["steps"]:  # JSON that this run did not write: say where it comes from
+        for name in MAKERS:
+            p = d / f"{name}.json"
+            if name not in ran and p.is_file():
+                when = dt.datetime.fromtimestamp(p.stat().st_mtime).strftime("%Y-%m-%d %H:%M")
+                meta.setdefault("earlier", []).append(f"{name}.json (written {when})")
+    missing = [m + (" (not run under --quick)" if runs.get("quick") and m not in ran else "")
+               for m in missing if m.split(" ")[0] not in failed] + [
+        f"{n} (failed, see Runs)" for n in sorted(failed)]
+    (d / "plots").mkdir(exist_ok=True)
+    pngs: dict[str, bytes] = {}
+    plots: dict[str, str] = {}
+    for k in knobs:
+        png = knob_png(k)
+        if png is not None:
+            pngs[k.name] = png
+            rel = f"plots/{_slug(k.name)}.png"
+            (d / rel).write_bytes(png)
+            plots[k.name] = rel
+    summary_png(knobs, d / "report.png")
+    md, page = d / "report.md", d / "report.html"
+    md.write_text(write_md(knobs, plots, meta, missing))
+    page.write_text(write_html(knobs, pngs, meta, missing))
+    return md, page
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--dir", type=Path, default=Path("out/bench"))
     args = ap.parse_args()
-    makers = {
-        "render": render_rows,
-        "sim": sim_rows,
-        "calibration": calibration_rows,
-        "compression": compression_rows,
-        "drivers": drivers_rows,
-    }
-    rows: list[Row] = []
-    missing = []
-    for name, make in makers.items():
-        data = _load(args.dir, name)
-        if data is None:
-            missing.append(name)
-            continue
-        try:
-            rows += make(data)
-        except (KeyError, TypeError) as exc:
-            missing.append(f"{name} (unreadable: {exc})")
-
-    def fmt(x: Any, spec: str) -> str:
-        return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
-
-    lines = [
-        "# Accuracy against time (measured)",
-        "",
-        "| area | what | ms | accuracy | unit |",
-        "|---|---|---:|---:|---|",
-    ]
-    lines += [
-        f"| {r['area']} | {r['what']} | {fmt(r['ms'], '.2f')} | {fmt(r['accuracy'], '.2f')} | {r['unit']} |"
-        for r in rows
-    ]
-    if missing:
-        lines += ["", "Not measured in this run: " + ", ".join(missing)]
-    (args.dir / "report.md").write_text("\n".join(lines) + "\n")
-
-    pts = [r for r in rows if r["ms"] and r["accuracy"] is not None and r["unit"].startswith("dB")]
-    fig, ax = plt.subplots(figsize=(8, 5))
-    for area in sorted({r["area"] for r in pts}):
-        sel = [r for r in pts if r["area"] == area]
-        ax.scatter([r["ms"] for r in sel], [r["accuracy"] for r in sel], label=area)
-    ax.set_xscale("log")
-    ax.set_xlabel("time (ms, log)")
-    ax.set_ylabel("PSNR (dB)")
-    ax.set_title("Accuracy against time, every measured row")
-    ax.grid(True, alpha=0.3)
-    if pts:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(args.dir / "report.png", dpi=110)
-    print("\n".join(lines))
-    print(f"\nwrote {args.dir / 'report.md'} and {args.dir / 'report.png'}")
+    md, page = report(args.dir)
+    text = md.read_text()
+    print(f"wrote {md}, {page} and {args.dir / 'report.png'}\n")
+    # the summary table is what a reader wants on the terminal: printed last
+    start = text.find("## Summary")
+    end = text.find("\n## ", start + 1)
+    print(text[start:end if end > 0 else None].rstrip())
 
 
 if __name__ == "__main__":

@@ -41,3 +41,22 @@ def dragon_lid(datasets_dir: Path) -> Path:
     if not p.is_file():
         pytest.fail(f"lightpack dragon not found at {p}", pytrace=False)
     return p
+
+
+# -- the numerical-stability suite's table (tests/_stability.py) ------------------------------
+import _stability  # noqa: E402
+from _stability import record_error  # noqa: E402, F401  (the fixture)
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    _stability.addoption(parser)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):  # type: ignore[no-untyped-def]
+    outcome = yield
+    _stability.makereport(item, outcome.get_result())
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:  # type: ignore[no-untyped-def]
+    _stability.terminal_summary(terminalreporter, config)

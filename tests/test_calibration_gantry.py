@@ -115,6 +115,7 @@ def test_recovers_misaligned_rig(plan_poses: np.ndarray, tmp_path: Path) -> None
     assert G[0] @ np.append(geom.x_axis, 0) > 0 and G[2, 2] > 0
 
 
+@pytest.mark.stability
 def test_refuses_rotation_about_one_axis_only(plan_poses: np.ndarray) -> None:
     poses = plan_poses.copy()
     poses[:, 3] = 0.0  # tilt never moves
@@ -122,6 +123,7 @@ def test_refuses_rotation_about_one_axis_only(plan_poses: np.ndarray) -> None:
         solve_gantry(observe(true_rig(), poses, 0.15), SPEC, LENS)
 
 
+@pytest.mark.stability
 def test_refuses_motions_too_small(plan_poses: np.ndarray) -> None:
     poses = plan_poses.copy()
     poses[:, 0] *= 0.05  # x travel of 50 mm only
@@ -129,6 +131,7 @@ def test_refuses_motions_too_small(plan_poses: np.ndarray) -> None:
         solve_gantry(observe(true_rig(), poses, 0.15), SPEC, LENS)
 
 
+@pytest.mark.stability
 def test_refuses_poorly_determined_geometry(plan_poses: np.ndarray) -> None:
     """Very noisy corners (5 px): the solve runs but the pan/tilt lines are not pinned
     down to the required 0.5 mm / 0.05 deg, so it is refused with what to add."""

@@ -143,6 +143,7 @@ def test_uncertainty_agrees_with_error_for_iid_corner_noise() -> None:
     assert 1 / 3 < diff_rms / unc_rms < 3, (diff_rms, unc_rms)
 
 
+@pytest.mark.stability
 def test_fronto_parallel_only_is_ill_conditioned() -> None:
     dets = []
     for i, off in enumerate([(-60, -40), (60, -40), (-60, 40), (60, 40), (0, 0), (30, 10)]):
@@ -155,6 +156,7 @@ def test_fronto_parallel_only_is_ill_conditioned() -> None:
         calibrate_intrinsics(dets, SPEC, "opencv8", cross_validate=False)
 
 
+@pytest.mark.stability
 def test_too_few_images() -> None:
     with pytest.raises(CalibrationError, match="need at least"):
         calibrate_intrinsics([], SPEC)

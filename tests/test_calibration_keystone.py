@@ -86,6 +86,7 @@ def check_map(slab: LightSlab, T: np.ndarray, lens: LensModel, tol_st: float = 1
         assert not inside.any()
 
 
+@pytest.mark.stability
 def test_map_matches_independent_inverse_path() -> None:
     slab = make_slab()
     T = look_at([300.0, -100.0, 0.0], [0.0, 0.0, 500.0], up=[0, 1, 0])
@@ -93,6 +94,7 @@ def test_map_matches_independent_inverse_path() -> None:
     check_map(slab, T, OPENCV8, tol_st=1e-7)
 
 
+@pytest.mark.stability
 def test_homography_sign_and_conditioning() -> None:
     slab = make_slab()
     T = look_at([0.0, 0.0, 0.0], [0.0, 0.0, 500.0], up=[0, 1, 0])
@@ -104,6 +106,7 @@ def test_homography_sign_and_conditioning() -> None:
     np.testing.assert_allclose(p[:2] / p[2], [319.5, 239.5], atol=1e-9)
 
 
+@pytest.mark.stability
 def test_extreme_tilt_65_degrees() -> None:
     """Camera tilted 65 degrees (pan/tilt at the edge of the travel): still exact."""
     slab = make_slab()
@@ -115,6 +118,7 @@ def test_extreme_tilt_65_degrees() -> None:
     check_map(slab, T, PINHOLE)
 
 
+@pytest.mark.stability
 def test_st_plane_nearly_edge_on() -> None:
     """Viewed 88 degrees off the st normal: strong compression along one axis; the area
     filter supersamples that axis only (anisotropic) and the map stays exact."""
@@ -134,6 +138,7 @@ def test_st_plane_nearly_edge_on() -> None:
     assert (out[km.valid] == 100).all()  # a flat image stays flat (weights normalised)
 
 
+@pytest.mark.stability
 def test_h33_near_zero_and_behind_camera() -> None:
     """The st grid's first sample on the camera's principal plane (H33 -> 0): part of the
     st plane is behind the camera, the rest is mapped exactly; no NaN, no wrap-around."""
@@ -164,6 +169,7 @@ def test_h33_near_zero_and_behind_camera() -> None:
     check_map(slab, T, PINHOLE, tol_st=1e-7)
 
 
+@pytest.mark.stability
 def test_camera_behind_st_plane_sees_nothing_raises() -> None:
     slab = make_slab()
     T = look_at([0.0, 0.0, 1000.0], [0.0, 0.0, 2000.0], up=[0, 1, 0])  # looking away

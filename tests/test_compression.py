@@ -216,6 +216,7 @@ def test_parse_tile() -> None:
 
 
 # -- hard cases ------------------------------------------------------------------------------
+@pytest.mark.stability
 def test_all_black_field(tmp_path: Path) -> None:
     lf = LightField([make_slab(4, 4, 8, 8)], [np.zeros((4, 4, 8, 8, 3), np.uint8)])
     res = compress_lightfield(lf, tmp_path / "k.lfz", FAST.with_(codebook=64))
@@ -223,6 +224,7 @@ def test_all_black_field(tmp_path: Path) -> None:
     assert psnr(lf, decompress(tmp_path / "k.lfz")) == math.inf
 
 
+@pytest.mark.stability
 def test_identical_vectors_with_kmeans_empty_clusters(tmp_path: Path) -> None:
     # two colours only but more than the codebook's worth of training: exact anyway
     a = np.zeros((2, 2, 8, 8, 3), np.uint8)
@@ -232,6 +234,7 @@ def test_identical_vectors_with_kmeans_empty_clusters(tmp_path: Path) -> None:
     assert np.array_equal(back.samples[0], a)
 
 
+@pytest.mark.stability
 def test_training_set_smaller_than_codebook(tmp_path: Path) -> None:
     lf = synthetic_lf(nv=2, nu=2, nt=8, ns=8)  # 16 tiles of 48-d; asks for 256 codewords
     res = compress_lightfield(lf, tmp_path / "t.lfz", FAST.with_(codebook=256,
@@ -241,6 +244,7 @@ def test_training_set_smaller_than_codebook(tmp_path: Path) -> None:
     assert np.array_equal(back.samples[0], lf.samples[0])  # every tile is a codeword
 
 
+@pytest.mark.stability
 def test_codebook_of_one(tmp_path: Path) -> None:
     lf = synthetic_lf()
     res = compress_lightfield(lf, tmp_path / "o.lfz", FAST.with_(codebook=1))
@@ -254,6 +258,7 @@ def test_codebook_of_one(tmp_path: Path) -> None:
     assert 5.0 < psnr(lf, back) < 20.0
 
 
+@pytest.mark.stability
 def test_odd_sizes_edge_padding(tmp_path: Path) -> None:
     lf = synthetic_lf(nv=3, nu=3, nt=7, ns=9)
     s = FAST.with_(tile=(2, 2, 4, 4), codebook=64)
@@ -436,6 +441,7 @@ def _unbias_many(acc: Any, n_stages: int) -> Any:
 
 
 @pytest.mark.parametrize("n_stages", [1, 2, 3, MAX_STAGES])
+@pytest.mark.stability
 def test_lane_clamp_is_exact_over_its_whole_range(n_stages: int) -> None:
     """The branch-free clamp equals ``min(max(lane - bias, 0), 255)`` per lane, for every
     lane sum ``n_stages`` stages plus a prediction can reach, with unlike neighbours (a

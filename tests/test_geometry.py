@@ -46,6 +46,7 @@ def test_quad_maps_corners_to_their_texture_coordinates() -> None:
     assert (th[:, 2] > 0).all()  # canonical sign inside the quad
 
 
+@pytest.mark.stability
 def test_non_planar_quad_is_refused_with_deviation() -> None:
     with pytest.raises(GeometryError, match="not coplanar"):
         Quad([[0, 0, 0, 1], [1, 0, 0, 1], [1, 1, 0.01, 1], [0, 1, 0, 1]], TEX, name="bad uv")
@@ -64,6 +65,7 @@ def test_non_planar_quad_is_refused_with_deviation() -> None:
         ),
     ],
 )
+@pytest.mark.stability
 def test_degenerate_quads_are_refused(corners: list, tex: list, message: str) -> None:
     with pytest.raises(GeometryError, match=message):
         Quad(corners, tex)
@@ -96,6 +98,7 @@ def test_index_conventions_match_docstring() -> None:
 
 
 # -- rays <-> uvst ------------------------------------------------------------------------------
+@pytest.mark.stability
 def test_ray_uvst_round_trip_is_exact() -> None:
     """Bound: |uvst -> ray -> uvst| < 1e-12 for random lines of a finite slab."""
     slab = parallel_slab()
@@ -110,6 +113,7 @@ def test_ray_uvst_round_trip_is_exact() -> None:
 
 
 @pytest.mark.parametrize("which", ["uv", "st"])
+@pytest.mark.stability
 def test_plane_at_infinity_round_trip(which: str) -> None:
     """Bound: round trip < 1e-12 with either plane at infinity (w = 0 corners)."""
     inf = Quad([[-0.3, 0.3, 1, 0], [0.3, 0.3, 1, 0], [0.3, -0.3, 1, 0], [-0.3, -0.3, 1, 0]], TEX)
@@ -126,6 +130,7 @@ def test_plane_at_infinity_round_trip(which: str) -> None:
     assert np.abs(back - uvst).max() < 1e-12
 
 
+@pytest.mark.stability
 def test_rays_nearly_parallel_to_the_planes_are_invalid_not_nan() -> None:
     """Rays within 1e-6 rad of parallel to the slab planes: finite uvst, all invalid."""
     slab = parallel_slab()
@@ -137,6 +142,7 @@ def test_rays_nearly_parallel_to_the_planes_are_invalid_not_nan() -> None:
     assert not ok.any()
 
 
+@pytest.mark.stability
 def test_camera_exactly_on_uv_plane() -> None:
     """A camera at a uv point: every valid pixel's u, v equals the camera's (< 1e-12)."""
     slab = parallel_slab()
@@ -148,6 +154,7 @@ def test_camera_exactly_on_uv_plane() -> None:
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e4])
+@pytest.mark.stability
 def test_float32_against_float64_at_scale(scale: float) -> None:
     """Coordinates at 1e4 (mm): evaluating the per-camera pixel maps in float32 moves st by
     < 0.01 st pixels (256 samples), and float64 matches exact ray intersection < 1e-9."""
@@ -176,6 +183,7 @@ def test_float32_against_float64_at_scale(scale: float) -> None:
     assert np.abs(ref[valid & ok] - uvst[valid & ok]).max() < 1e-9
 
 
+@pytest.mark.stability
 def test_camera_behind_every_slab_sees_nothing() -> None:
     slab = parallel_slab()
     cam = PinholeCamera(60, 60, 31.5, 31.5, 64, 64, look_at([0, 0, 10], [0, 0, 20]))

@@ -65,6 +65,10 @@ ADVICE = {
 }
 
 
+#: Largest angle (rad) between the optical axis and the target that :func:`aim` returns.
+AIM_TOLERANCE = 1e-6
+
+
 class GantryCalibrationError(ValueError):
     """A pose set that cannot calibrate the gantry; the message says what to add."""
 
@@ -509,7 +513,8 @@ def solve_gantry(
     ``fit_turntable=None`` fits the turntable axis when the turntable moved. Refuses
     (:class:`GantryCalibrationError`, saying what to add) degenerate sets: a joint that
     does not move enough, rank-deficient Jacobians, or solved sigmas above ``max_sigma``
-    (defaults: axis points 0.5 mm, axis directions 0.05 deg, at the measured noise).
+    (defaults: axis points 0.5 mm, axis directions 0.05 deg, linear axes 5e-4 per mm, i.e.
+    0.5 mm over a metre of travel, at the measured noise).
     """
     obs = [o for o in observations if (o.grid[..., 2] > 0).sum() >= 6]
     if len(obs) < 3:
@@ -590,7 +595,10 @@ def solve_gantry(
     )
     if not fit_turntable:
         geom.notes.append("turntable axis not calibrated (the turntable never moved): seed values")
-    limits = {"pan_point_mm": 0.5, "tilt_point_mm": 0.5, "pan_dir_deg": 0.05, "tilt_dir_deg": 0.05}
+    limits = {"pan_point_mm": 0.5, "tilt_point_mm": 0.5, "pan_dir_deg": 0.05, "tilt_dir_deg": 0.05,
+              # carriage positions nearly on one line leave x/y unseparated: camera poses
+              # tens of mm off while every other sigma looks fine
+              "x_axis_per_mm": 5e-4, "y_axis_per_mm": 5e-4}
     if max_sigma:
         limits.update(max_sigma)
     bad = [k for k, lim in limits.items() if sig.get(k, 0.0) > lim]
@@ -654,6 +662,19 @@ def aim(geom: GantryGeometry, x_mm: float, y_mm: float, target_ref: F64) -> tupl
         return np.cross(T[:3, 2], d)[:3]
 
     sol = least_squares(f, np.zeros(2), bounds=([-1.5, -1.2], [1.5, 1.2]))
+    # The cross product also vanishes with the camera facing *away* from the target, and a
+    # target beyond the pan/tilt bounds leaves a residual: both are refused, never returned.
+    T = geom.T_ref_cam(np.array([[x_mm, y_mm, sol.x[0], sol.x[1], 0.0]]))[0]
+    d = np.asarray(target_ref, dtype=np.float64) - T[:3, 3]
+    dist = float(np.linalg.norm(d))
+    cos = float(T[:3, 2] @ d) / dist if dist > 0 else 0.0
+    miss = float(np.linalg.norm(np.cross(T[:3, 2], d)))
+    if not (cos > 0 and miss <= AIM_TOLERANCE * dist):
+        why = "behind the camera" if cos <= 0 else f"missed by {miss:.3g} mm"
+        raise GantryCalibrationError(
+            f"cannot aim at {np.round(target_ref, 3).tolist()} from x={x_mm:g} mm, y={y_mm:g} mm: "
+            f"out of reach of pan +-1.5 rad and tilt +-1.2 rad (best pose: {why})"
+        )
     return float(sol.x[0]), float(sol.x[1])
 
 

@@ -261,7 +261,22 @@ def _to_dtype(a: NDArray[Any], dtype: np.dtype[Any]) -> NDArray[Any]:
 def build_keystone_map(slab: LightSlab, T_world_cam: F64, lens: LensModel) -> KeystoneMap:
     """Maps for one capture: st sample grid -> pixels of a camera at ``T_world_cam``.
 
-    Raises :class:`KeystoneError` when the camera sees none of the st plane."""
+    Raises :class:`KeystoneError` when the camera sees none of the st plane, or sees it
+    exactly edge-on (centre of projection in the plane)."""
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    if T.shape == (4, 4) and np.isfinite(T).all() and not slab.st.at_infinity:
+        # In the plane, every st sample projects onto one image line (the homography has
+        # rank 2): the "valid" samples would all read the horizon row.
+        plane = slab.st.plane
+        C = np.append(T[:3, 3], 1.0)
+        dist = abs(float(plane @ C)) / float(np.linalg.norm(plane[:3]))
+        centre = slab.st.centroid_xyzw()
+        reach = float(np.linalg.norm(centre[:3] / centre[3] - T[:3, 3]))
+        if dist <= 1e-12 * reach:
+            raise KeystoneError(
+                f"{slab.name}: the camera's centre of projection lies in the st plane, which "
+                "it sees exactly edge-on (every st sample on one image line); move it off"
+            )
     p = _grid_rays(slab, T_world_cam)
     q, inside = _rays_to_pixels(lens, p)
     if not inside.any():

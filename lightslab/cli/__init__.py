@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import typer
 
-from . import _calibrate, _compress, _daemon, _demo, _formats, _render, _rig, _sim
+from . import _calibrate, _compress, _daemon, _demo, _formats, _render, _report, _rig, _sim, _view
 
 app = typer.Typer(
     name="lightslab",
@@ -16,7 +16,7 @@ app = typer.Typer(
 )
 
 # _sim before _rig: `sim twin` attaches to the `sim` group.
-for _module in (_formats, _render, _compress, _sim, _rig, _calibrate, _demo, _daemon):
+for _module in (_formats, _render, _compress, _sim, _rig, _calibrate, _demo, _daemon, _view, _report):
     _module.register(app)
 
 

@@ -229,3 +229,4 @@ def demo_cmd(
         console.print("[bold]outputs:[/]")
         for p in written:
             console.print(f"  {p}")
+        console.print(f"fly through the scan in a browser: lightslab view {out / 'sim_scan.lfz'}")

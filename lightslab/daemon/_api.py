@@ -50,6 +50,7 @@ from ._models import (
     StateConflict,
     Status,
 )
+from ._viewer import daemon_viewer
 
 __all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "ErrorBody", "ResumeRequest", "ServerThread",
            "create_app", "ensure_token", "run_server"]
@@ -297,6 +298,7 @@ def create_app(service: Service, token: str, *, shutdown: threading.Event | None
         return schema
 
     app.openapi = openapi
+    app.mount("/viewer", daemon_viewer(service, token))
     app.add_middleware(_StatusFastPath, service=service)
     return app
 

@@ -106,7 +106,18 @@ class Quad:
             )
         X[at_inf, 3] = 0.0
         X[X[:, 3] < 0] *= -1.0
-        Xn = X / np.linalg.norm(X, axis=1, keepdims=True)
+        # Condition finite corners (centroid to the origin, unit extent) before the SVD:
+        # far from the origin or at 1e6 scales the plane's normal would otherwise be a
+        # small part of a unit vector and lose digits with the scale.
+        C = np.eye(4)
+        if not at_inf.any():
+            p = X[:, :3] / X[:, 3:4]
+            centre = p.mean(axis=0)
+            extent = float(np.abs(p - centre).max()) or 1.0
+            C[:3, :3] /= extent
+            C[:3, 3] = -centre / extent
+        Xc = X @ C.T
+        Xn = Xc / np.linalg.norm(Xc, axis=1, keepdims=True)
         _, sv, vt = np.linalg.svd(Xn)
         if sv[2] < 1e-9 * sv[0]:
             raise GeometryError(f"{name}: corners are collinear or coincide (degenerate)")
@@ -115,9 +126,10 @@ class Quad:
                 f"{name}: corners are not coplanar (relative deviation {sv[3] / sv[0]:.3g}, "
                 f"tolerance {PLANARITY_RTOL:g})"
             )
-        plane = vt[3]
-        basis = vt[:3].T  # 4x3, orthonormal columns spanning the plane
-        coords = X @ basis  # corners in the plane's own projective coordinates
+        plane = C.T @ vt[3]
+        plane /= np.linalg.norm(plane)
+        basis = vt[:3].T  # 4x3, orthonormal columns spanning the (conditioned) plane
+        coords = Xc @ basis  # corners in the plane's own projective coordinates
         tex_h = np.hstack([T, np.ones((4, 1))])
         area2 = _polygon_area2(T)
         if abs(area2) < 1e-12:
@@ -125,10 +137,10 @@ class Quad:
         if not _is_convex(T):
             raise GeometryError(f"{name}: texture coordinates do not form a convex quadrilateral")
         G = _dlt_homography(tex_h, coords)
-        M = basis @ G
+        M = basis @ G  # conditioned frame until the checks are done
         # Per-corner scale k_i with M tex_i = k_i X_i: all must share one sign.
         mapped = tex_h @ M.T
-        k = np.einsum("ij,ij->i", mapped, X) / np.einsum("ij,ij->i", X, X)
+        k = np.einsum("ij,ij->i", mapped, Xc) / np.einsum("ij,ij->i", Xc, Xc)
         if not ((k > 0).all() or (k < 0).all()):
             raise GeometryError(
                 f"{name}: corners are not convex in the order given (self-intersecting, or "
@@ -136,10 +148,14 @@ class Quad:
             )
         if k[0] < 0:
             M = -M
-        M = M / np.abs(M).max()
         resid = mapped / np.linalg.norm(mapped, axis=1, keepdims=True)
         if np.abs(np.abs(np.einsum("ij,ij->i", resid, Xn)) - 1).max() > 1e-6:
             raise GeometryError(f"{name}: texture map does not reproduce the corners")
+        # Left inverse from the conditioned map (well scaled), then both to world points.
+        M_inv = np.linalg.pinv(M) @ C
+        M = np.linalg.inv(C) @ M
+        scale_M = np.abs(M).max()
+        M, M_inv = M / scale_M, M_inv * scale_M
         # Orient the plane so that positive side is where normal points; inward edges in tex.
         edges = np.empty((4, 3))
         sign = 1.0 if area2 > 0 else -1.0
@@ -154,7 +170,7 @@ class Quad:
         object.__setattr__(self, "tex", T)
         object.__setattr__(self, "name", name)
         object.__setattr__(self, "M", M)
-        object.__setattr__(self, "M_inv", np.linalg.pinv(M))
+        object.__setattr__(self, "M_inv", M_inv)
         object.__setattr__(self, "plane", plane)
         object.__setattr__(self, "tex_edges", edges)
 
