@@ -24,6 +24,7 @@ from hypothesis import HealthCheck, settings
 
 KEY = "stability"
 DOC_KEY = "stability_doc"
+REFUSAL_KEY = "stability_refusal"
 
 #: Hypothesis settings of every property in the suite: bounded, reproducible (derandomize
 #: gives the same examples in every run and on CI), no deadline (first calls compile).
@@ -92,6 +93,20 @@ class Recorder:
         record(self.node, case, w.value, bound, unit)
 
 
+    def was_refused(self, case: str, exc: BaseException) -> None:
+        """Record that a case whose bound allows a refusal was refused with ``exc``."""
+        msg = str(exc).splitlines()[0] if str(exc) else ""
+        self.node.user_properties.append((REFUSAL_KEY, (case, type(exc).__name__, msg)))
+
+    @contextmanager
+    def refused(self, case: str, exc: type[BaseException], match: str) -> Iterator[None]:
+        """A hard case whose bound is a refusal: the block must raise ``exc`` with a message
+        matching ``match``; the table shows the refusal and its message."""
+        with pytest.raises(exc, match=match) as info:
+            yield
+        self.was_refused(case, info.value)
+
+
 @pytest.fixture
 def record_error(request: pytest.FixtureRequest) -> Recorder:
     """See :class:`Recorder`."""
@@ -131,13 +146,17 @@ def rows_from_reports(reports: Iterable[pytest.TestReport]) -> list[dict[str, An
         props = list(getattr(rep, "user_properties", []) or [])
         doc = next((v for k, v in props if k == DOC_KEY), None)
         cases = [v for k, v in props if k == KEY]
-        if doc is None and not cases:
+        refusals = [v for k, v in props if k == REFUSAL_KEY]
+        if doc is None and not cases and not refusals:
             continue  # not a stability test
         status = "xfail" if hasattr(rep, "wasxfail") and rep.skipped else rep.outcome
         if hasattr(rep, "wasxfail") and rep.passed:
             status = "XPASS"
         test = rep.nodeid.split("::", 1)[-1]
-        if not cases:
+        for case, exc, msg in refusals:
+            rows.append({"test": test, "case": case, "worst": None, "bound": None, "unit": "",
+                         "status": status, "refused": f"{exc}: {msg}"})
+        if not cases and not refusals:
             rows.append({"test": test, "case": f"{test}: {doc}" if doc else test, "worst": None,
                          "bound": None, "unit": "", "status": status})
         for case, worst, bound, unit in cases:
@@ -164,6 +183,9 @@ def format_table(rows: Sequence[dict[str, Any]]) -> list[str]:
             if r["worst"] is not None and r["bound"] not in (None, 0)
             else "-"
         )
+        if r.get("refused"):
+            body.append((r["case"], "refused", "refuse", "", "-", r["status"]))
+            continue
         body.append((r["case"], _fmt(r["worst"]), _fmt(r["bound"]), r["unit"] or "", ratio,
                      r["status"]))
     widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h)
@@ -176,7 +198,10 @@ def format_table(rows: Sequence[dict[str, Any]]) -> list[str]:
         return "  ".join([first.ljust(widths[0]), *rest])
 
     out = [line(head), line(["-" * w for w in widths])]
-    out.extend(line(b) for b in body)
+    for r, b in zip(rows, body, strict=True):
+        out.append(line(b))
+        if r.get("refused"):  # the measured outcome of a refusal case: its message
+            out.append("    refused as required: " + r["refused"][:160])
     return out
 
 
@@ -195,7 +220,9 @@ def terminal_summary(terminalreporter: Any, config: pytest.Config) -> None:
         for text in format_table(rows):
             terminalreporter.write_line(text)
         n_meas = sum(r["worst"] is not None for r in rows)
+        n_ref = sum(bool(r.get("refused")) for r in rows)
+        rest = len(rows) - n_meas - n_ref
         terminalreporter.write_line(
-            f"{len(rows)} cases, {n_meas} with a measured figure; the others assert the "
-            "bound their docstring states"
+            f"{len(rows)} cases: {n_meas} with a measured figure, {n_ref} refused as their "
+            f"bound requires" + (f", {rest} asserting the bound their docstring states" if rest else "")
         )

@@ -116,26 +116,31 @@ def test_recovers_misaligned_rig(plan_poses: np.ndarray, tmp_path: Path) -> None
 
 
 @pytest.mark.stability
-def test_refuses_rotation_about_one_axis_only(plan_poses: np.ndarray) -> None:
+def test_refuses_rotation_about_one_axis_only(plan_poses: np.ndarray, record_error) -> None:
+    """Bound: a pose set whose tilt never moves is refused, saying to add tilt rotations."""
     poses = plan_poses.copy()
     poses[:, 3] = 0.0  # tilt never moves
-    with pytest.raises(GantryCalibrationError, match=r"tilt varies by only .*add tilt rotations"):
+    with record_error.refused("gantry poses with tilt fixed", GantryCalibrationError,
+                              r"tilt varies by only .*add tilt rotations"):
         solve_gantry(observe(true_rig(), poses, 0.15), SPEC, LENS)
 
 
 @pytest.mark.stability
-def test_refuses_motions_too_small(plan_poses: np.ndarray) -> None:
+def test_refuses_motions_too_small(plan_poses: np.ndarray, record_error) -> None:
+    """Bound: 50 mm of x travel is refused, saying to spread the poses along x."""
     poses = plan_poses.copy()
     poses[:, 0] *= 0.05  # x travel of 50 mm only
-    with pytest.raises(GantryCalibrationError, match=r"x varies by only .*spread along x"):
+    with record_error.refused("gantry poses over 50 mm of x", GantryCalibrationError,
+                              r"x varies by only .*spread along x"):
         solve_gantry(observe(true_rig(), poses, 0.15), SPEC, LENS)
 
 
 @pytest.mark.stability
-def test_refuses_poorly_determined_geometry(plan_poses: np.ndarray) -> None:
+def test_refuses_poorly_determined_geometry(plan_poses: np.ndarray, record_error) -> None:
     """Very noisy corners (5 px): the solve runs but the pan/tilt lines are not pinned
     down to the required 0.5 mm / 0.05 deg, so it is refused with what to add."""
-    with pytest.raises(GantryCalibrationError, match=r"poorly determined.*add (pan|tilt) rot"):
+    with record_error.refused("gantry corners with 5 px noise", GantryCalibrationError,
+                              r"poorly determined.*add (pan|tilt) rot"):
         solve_gantry(observe(true_rig(), plan_poses, 5.0), SPEC, LENS)
 
 

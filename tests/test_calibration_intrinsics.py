@@ -144,7 +144,8 @@ def test_uncertainty_agrees_with_error_for_iid_corner_noise() -> None:
 
 
 @pytest.mark.stability
-def test_fronto_parallel_only_is_ill_conditioned() -> None:
+def test_fronto_parallel_only_is_ill_conditioned(record_error) -> None:
+    """Bound: fronto-parallel views only are refused as ill-conditioned, saying to add views."""
     dets = []
     for i, off in enumerate([(-60, -40), (60, -40), (-60, 40), (60, 40), (0, 0), (30, 10)]):
         T = look_at_board(SPEC, 230.0 + 10 * i, 0.0, 0.0, 3.0 * i, offset_mm=off)
@@ -152,13 +153,15 @@ def test_fronto_parallel_only_is_ill_conditioned() -> None:
         ok = (q[..., 0] > 0) & (q[..., 0] < 639) & (q[..., 1] > 0) & (q[..., 1] < 479)
         g = np.concatenate([q, np.where(ok, 1.0, -1.0)[..., None]], -1)
         dets.append(BoardDetection(f"fp{i}.png", g, (640, 480), 0))
-    with pytest.raises(CalibrationError, match=r"fronto-parallel.*add views"):
+    with record_error.refused("fronto-parallel board views only", CalibrationError,
+                              r"fronto-parallel.*add views"):
         calibrate_intrinsics(dets, SPEC, "opencv8", cross_validate=False)
 
 
 @pytest.mark.stability
-def test_too_few_images() -> None:
-    with pytest.raises(CalibrationError, match="need at least"):
+def test_too_few_images(record_error) -> None:
+    """Bound: no images is refused, saying how many are needed."""
+    with record_error.refused("no calibration images", CalibrationError, "need at least"):
         calibrate_intrinsics([], SPEC)
 
 

@@ -59,7 +59,9 @@ def st_of_pixels(
     return th[..., :2] / th[..., 2:3]
 
 
-def check_map(slab: LightSlab, T: np.ndarray, lens: LensModel, tol_st: float = 1e-9) -> None:
+def check_map(slab: LightSlab, T: np.ndarray, lens: LensModel, tol_st: float = 1e-9) -> tuple[float, float]:
+    """Checks the map against the independent inverse path; returns (worst st error in st
+    cells, its bound)."""
     km = build_keystone_map(slab, T, lens)
     ns, nt = slab.st_samples
     rows, cols = np.mgrid[0:nt, 0:ns]
@@ -69,7 +71,8 @@ def check_map(slab: LightSlab, T: np.ndarray, lens: LensModel, tol_st: float = 1
     st_back = st_of_pixels(slab, T, lens, km.map_xy[v])
     # st error in units of st cells
     err = np.abs(st_back - st_expected[v]) * np.array([ns, nt])
-    assert err.max() < tol_st * max(ns, nt) + 1e-6, err.max()
+    bound = tol_st * max(ns, nt) + 1e-6
+    assert err.max() < bound, err.max()
     # Invalid samples are really out of view: their st points project outside / behind.
     X = slab.st.tex_to_xyzw(st_expected[~v])
     p = X @ np.linalg.inv(T)[:3, :].T
@@ -84,50 +87,58 @@ def check_map(slab: LightSlab, T: np.ndarray, lens: LensModel, tol_st: float = 1
             & (q[:, 1] <= h - 0.5 - 1e-6)
         )
         assert not inside.any()
+    return float(err.max()), bound
 
 
 @pytest.mark.stability
-def test_map_matches_independent_inverse_path() -> None:
+def test_map_matches_independent_inverse_path(record_error) -> None:
+    """Bound: the keystone map agrees with the independent inverse path within 1e-9 st
+    cells per sample (pinhole) and 1e-7 (OpenCV8)."""
     slab = make_slab()
     T = look_at([300.0, -100.0, 0.0], [0.0, 0.0, 500.0], up=[0, 1, 0])
-    check_map(slab, T, PINHOLE)
-    check_map(slab, T, OPENCV8, tol_st=1e-7)
+    record_error("keystone map vs inverse path, pinhole", *check_map(slab, T, PINHOLE), "st cells")
+    record_error("keystone map vs inverse path, OpenCV8",
+                 *check_map(slab, T, OPENCV8, tol_st=1e-7), "st cells")
 
 
 @pytest.mark.stability
-def test_homography_sign_and_conditioning() -> None:
+def test_homography_sign_and_conditioning(record_error) -> None:
+    """Bound: the st -> pixel homography has unit norm (1e-12) and puts the st centre,
+    straight ahead, on the principal point (1e-9 px), in front of the camera."""
     slab = make_slab()
     T = look_at([0.0, 0.0, 0.0], [0.0, 0.0, 500.0], up=[0, 1, 0])
     H = st_to_pixel_homography(slab, T, PINHOLE.K)
-    assert abs(np.linalg.norm(H) - 1) < 1e-12
+    record_error("homography norm - 1", abs(np.linalg.norm(H) - 1), 1e-12)
     p = H @ np.array([127.5, 127.5, 1.0])
     assert p[2] > 0  # in front of the camera
     # The st centre is straight ahead: principal point.
-    np.testing.assert_allclose(p[:2] / p[2], [319.5, 239.5], atol=1e-9)
+    record_error("st centre vs principal point", np.abs(p[:2] / p[2] - [319.5, 239.5]).max(), 1e-9, "px")
 
 
 @pytest.mark.stability
-def test_extreme_tilt_65_degrees() -> None:
-    """Camera tilted 65 degrees (pan/tilt at the edge of the travel): still exact."""
+def test_extreme_tilt_65_degrees(record_error) -> None:
+    """Camera tilted 65 degrees (pan/tilt at the edge of the travel): still exact (1e-9 st
+    cells per sample)."""
     slab = make_slab()
     ang = np.deg2rad(65)
     eye = [0.0, -500 * np.tan(ang), 0.0]  # the st centre seen 65 degrees off its normal
     T = look_at(eye, [0.0, 0.0, 500.0], up=[0, 0, -1])
     km = build_keystone_map(slab, T, PINHOLE)
     assert km.coverage > 0.5
-    check_map(slab, T, PINHOLE)
+    record_error("keystone map, camera tilted 65 deg", *check_map(slab, T, PINHOLE), "st cells")
 
 
 @pytest.mark.stability
-def test_st_plane_nearly_edge_on() -> None:
+def test_st_plane_nearly_edge_on(record_error) -> None:
     """Viewed 88 degrees off the st normal: strong compression along one axis; the area
-    filter supersamples that axis only (anisotropic) and the map stays exact."""
+    filter supersamples that axis only (anisotropic) and the map stays exact (1e-7 st cells
+    per sample); a flat image stays exactly flat."""
     slab = make_slab(n=128)
     ang = np.deg2rad(88)
     d = 2000.0
     eye = [0.0, -d * np.sin(ang), 500 - d * np.cos(ang)]
     T = look_at(eye, [0.0, 0.0, 500.0], up=[0, 0, -1])
-    check_map(slab, T, PINHOLE, tol_st=1e-7)
+    record_error("keystone map, st plane 88 deg off", *check_map(slab, T, PINHOLE, tol_st=1e-7), "st cells")
     km = build_keystone_map(slab, T, PINHOLE)
     fc, fr = km.footprint_px
     assert max(fc, fr) / min(fc, fr) > 5  # very anisotropic
@@ -135,13 +146,16 @@ def test_st_plane_nearly_edge_on() -> None:
     assert (kc, kr) != (1, 1) or max(fc, fr) < 1
     img = np.full((480, 640, 3), 100, np.uint8)
     out = km.apply(img, "area")
-    assert (out[km.valid] == 100).all()  # a flat image stays flat (weights normalised)
+    # a flat image stays flat (weights normalised)
+    record_error("area filter 88 deg off, flat image", np.abs(out[km.valid].astype(int) - 100).max(), 0,
+                 "levels")
 
 
 @pytest.mark.stability
-def test_h33_near_zero_and_behind_camera() -> None:
+def test_h33_near_zero_and_behind_camera(record_error) -> None:
     """The st grid's first sample on the camera's principal plane (H33 -> 0): part of the
-    st plane is behind the camera, the rest is mapped exactly; no NaN, no wrap-around."""
+    st plane is behind the camera, the rest is mapped exactly (1e-7 st cells); no NaN, no
+    wrap-around."""
     n = 128
     width = 400.0
     C = np.array([0.0, 0.0, 400.0])  # 100 mm in front of the st plane z = 500
@@ -166,14 +180,15 @@ def test_h33_near_zero_and_behind_camera() -> None:
     assert np.isfinite(km.map_xy).all()
     assert 0 < km.coverage < 1
     assert not km.valid[:, 0].any()  # on the principal plane: not in front
-    check_map(slab, T, PINHOLE, tol_st=1e-7)
+    record_error("keystone map, H33 -> 0", *check_map(slab, T, PINHOLE, tol_st=1e-7), "st cells")
 
 
 @pytest.mark.stability
-def test_camera_behind_st_plane_sees_nothing_raises() -> None:
+def test_camera_behind_st_plane_sees_nothing_raises(record_error) -> None:
+    """Bound: a camera looking away from the st plane is refused, never an empty map."""
     slab = make_slab()
     T = look_at([0.0, 0.0, 1000.0], [0.0, 0.0, 2000.0], up=[0, 1, 0])  # looking away
-    with pytest.raises(KeystoneError, match="sees none of the st plane"):
+    with record_error.refused("camera looking away from st", KeystoneError, "sees none of the st plane"):
         build_keystone_map(slab, T, PINHOLE)
 
 

@@ -24,6 +24,7 @@ from lightslab.compression import (
     decompress,
     index_bytes,
     load_lfz,
+    mse,
     parse_header,
     parse_tile,
     psnr,
@@ -217,35 +218,42 @@ def test_parse_tile() -> None:
 
 # -- hard cases ------------------------------------------------------------------------------
 @pytest.mark.stability
-def test_all_black_field(tmp_path: Path) -> None:
+def test_all_black_field(tmp_path: Path, record_error) -> None:
+    """Bound: an all-black field compresses to one codeword and decodes exactly (MSE 0)."""
     lf = LightField([make_slab(4, 4, 8, 8)], [np.zeros((4, 4, 8, 8, 3), np.uint8)])
     res = compress_lightfield(lf, tmp_path / "k.lfz", FAST.with_(codebook=64))
     assert res.source.stages[0].n_codewords == 1  # every vector identical
-    assert psnr(lf, decompress(tmp_path / "k.lfz")) == math.inf
+    record_error("all-black field: decoded MSE", mse(lf, decompress(tmp_path / "k.lfz")), 0)
 
 
 @pytest.mark.stability
-def test_identical_vectors_with_kmeans_empty_clusters(tmp_path: Path) -> None:
-    # two colours only but more than the codebook's worth of training: exact anyway
+def test_identical_vectors_with_kmeans_empty_clusters(tmp_path: Path, record_error) -> None:
+    """Bound: two colours, a codebook of 16 (k-means left with empty clusters): exact (0)."""
     a = np.zeros((2, 2, 8, 8, 3), np.uint8)
     a[:, :, :, 4:] = 200
     lf = LightField([make_slab(2, 2, 8, 8)], [a])
     back = decompress(compress_lightfield(lf, tmp_path / "e.lfz", FAST.with_(codebook=16)).path)
-    assert np.array_equal(back.samples[0], a)
+    record_error("two colours, empty k-means clusters: max error",
+                 np.abs(back.samples[0].astype(int) - a).max(), 0, "levels")
 
 
 @pytest.mark.stability
-def test_training_set_smaller_than_codebook(tmp_path: Path) -> None:
+def test_training_set_smaller_than_codebook(tmp_path: Path, record_error) -> None:
+    """Bound: fewer training tiles (16) than codewords asked (256): every tile becomes a
+    codeword and the field decodes exactly (0)."""
     lf = synthetic_lf(nv=2, nu=2, nt=8, ns=8)  # 16 tiles of 48-d; asks for 256 codewords
     res = compress_lightfield(lf, tmp_path / "t.lfz", FAST.with_(codebook=256,
                                                                  train_fraction=0.01))
     assert res.source.stages[0].n_codewords <= 16
     back = decompress(tmp_path / "t.lfz")
-    assert np.array_equal(back.samples[0], lf.samples[0])  # every tile is a codeword
+    record_error("training set smaller than the codebook: max error",
+                 np.abs(back.samples[0].astype(int) - lf.samples[0]).max(), 0, "levels")
 
 
 @pytest.mark.stability
-def test_codebook_of_one(tmp_path: Path) -> None:
+def test_codebook_of_one(tmp_path: Path, record_error) -> None:
+    """Bound: a codebook of one decodes every tile to that codeword (0 tiles differ) and the
+    PSNR stays finite, between 5 and 20 dB."""
     lf = synthetic_lf()
     res = compress_lightfield(lf, tmp_path / "o.lfz", FAST.with_(codebook=1))
     assert res.source.stages[0].n_codewords == 1
@@ -254,18 +262,23 @@ def test_codebook_of_one(tmp_path: Path) -> None:
     # every tile decodes to the one codeword (the field's mean tile)
     tiles = back.samples[0].reshape(2, 2, 2, 2, 8, 2, 8, 2, 3).transpose(0, 2, 4, 6, 1, 3, 5,
                                                                              7, 8)
-    assert np.all(tiles == cw)
+    record_error("codebook of one: tiles other than the codeword", (tiles != cw).any(axis=-1).sum(), 0,
+                 "samples")
     assert 5.0 < psnr(lf, back) < 20.0
 
 
 @pytest.mark.stability
-def test_odd_sizes_edge_padding(tmp_path: Path) -> None:
+def test_odd_sizes_edge_padding(tmp_path: Path, record_error) -> None:
+    """Bound: odd sizes pad to whole 2x2x4x4 tiles and decode to the original shape; with
+    64 codewords for 36 tiles the field is exact (0)."""
     lf = synthetic_lf(nv=3, nu=3, nt=7, ns=9)
     s = FAST.with_(tile=(2, 2, 4, 4), codebook=64)
     res = compress_lightfield(lf, tmp_path / "odd.lfz", s)
     assert res.source.stages[0].indices[0].shape == (2, 2, 2, 3)
     back = decompress(tmp_path / "odd.lfz")
     assert back.samples[0].shape == (3, 3, 7, 9, 3)
+    record_error("odd sizes, edge padding: max error",
+                 np.abs(back.samples[0].astype(int) - lf.samples[0]).max(), 0, "levels")
 
 
 def test_65536_codewords(tmp_path: Path) -> None:
@@ -442,7 +455,7 @@ def _unbias_many(acc: Any, n_stages: int) -> Any:
 
 @pytest.mark.parametrize("n_stages", [1, 2, 3, MAX_STAGES])
 @pytest.mark.stability
-def test_lane_clamp_is_exact_over_its_whole_range(n_stages: int) -> None:
+def test_lane_clamp_is_exact_over_its_whole_range(n_stages: int, record_error) -> None:
     """The branch-free clamp equals ``min(max(lane - bias, 0), 255)`` per lane, for every
     lane sum ``n_stages`` stages plus a prediction can reach, with unlike neighbours (a
     carry or borrow between lanes would show)."""
@@ -453,9 +466,10 @@ def test_lane_clamp_is_exact_over_its_whole_range(n_stages: int) -> None:
     acc = lanes[:, 0] | (lanes[:, 1] << 16) | (lanes[:, 2] << 32)
     want = np.clip(lanes - n_stages * LANE_BIAS, 0, 255).astype(np.uint64)
     got = _unbias_many(acc, n_stages)
-    np.testing.assert_array_equal(got & 0xFFFF, want[:, 0])
-    np.testing.assert_array_equal((got >> np.uint64(16)) & np.uint64(0xFFFF), want[:, 1])
-    np.testing.assert_array_equal(got >> np.uint64(32), want[:, 2])
+    lanes_got = np.stack([got & np.uint64(0xFFFF), (got >> np.uint64(16)) & np.uint64(0xFFFF),
+                          got >> np.uint64(32)], axis=1).astype(np.int64)
+    record_error(f"lane clamp, {n_stages} stage(s), every lane sum",
+                 np.abs(lanes_got - want.astype(np.int64)).max(), 0, "levels")
 
 
 def test_too_many_stages_refused() -> None:

@@ -47,8 +47,9 @@ def test_quad_maps_corners_to_their_texture_coordinates() -> None:
 
 
 @pytest.mark.stability
-def test_non_planar_quad_is_refused_with_deviation() -> None:
-    with pytest.raises(GeometryError, match="not coplanar"):
+def test_non_planar_quad_is_refused_with_deviation(record_error) -> None:
+    """Bound: a corner 0.01 off the plane of the other three is refused, naming the deviation."""
+    with record_error.refused("quad 1 % off its plane", GeometryError, "not coplanar"):
         Quad([[0, 0, 0, 1], [1, 0, 0, 1], [1, 1, 0.01, 1], [0, 1, 0, 1]], TEX, name="bad uv")
 
 
@@ -66,8 +67,9 @@ def test_non_planar_quad_is_refused_with_deviation() -> None:
     ],
 )
 @pytest.mark.stability
-def test_degenerate_quads_are_refused(corners: list, tex: list, message: str) -> None:
-    with pytest.raises(GeometryError, match=message):
+def test_degenerate_quads_are_refused(corners: list, tex: list, message: str, record_error) -> None:
+    """Bound: degenerate corners or texture coordinates are refused, saying which."""
+    with record_error.refused(f"degenerate quad ({message})", GeometryError, message):
         Quad(corners, tex)
 
 
@@ -99,14 +101,14 @@ def test_index_conventions_match_docstring() -> None:
 
 # -- rays <-> uvst ------------------------------------------------------------------------------
 @pytest.mark.stability
-def test_ray_uvst_round_trip_is_exact() -> None:
+def test_ray_uvst_round_trip_is_exact(record_error) -> None:
     """Bound: |uvst -> ray -> uvst| < 1e-12 for random lines of a finite slab."""
     slab = parallel_slab()
     uvst = random_lines(slab, 2000, np.random.default_rng(1))
     o, d = slab.uvst_to_origin_dir(uvst)
     back, ok = slab.rays_to_uvst(o + 3.7 * d, d)  # any point on the line will do
     assert ok.all()
-    assert np.abs(back - uvst).max() < 1e-12
+    record_error("uvst -> ray -> uvst, finite slab", np.abs(back - uvst).max(), 1e-12)
     # reversed direction is not a line of this slab
     _, ok_rev = slab.rays_to_uvst(o, -d)
     assert not ok_rev.any()
@@ -114,7 +116,7 @@ def test_ray_uvst_round_trip_is_exact() -> None:
 
 @pytest.mark.parametrize("which", ["uv", "st"])
 @pytest.mark.stability
-def test_plane_at_infinity_round_trip(which: str) -> None:
+def test_plane_at_infinity_round_trip(which: str, record_error) -> None:
     """Bound: round trip < 1e-12 with either plane at infinity (w = 0 corners)."""
     inf = Quad([[-0.3, 0.3, 1, 0], [0.3, 0.3, 1, 0], [0.3, -0.3, 1, 0], [-0.3, -0.3, 1, 0]], TEX)
     fin = square(0, 1)
@@ -127,35 +129,36 @@ def test_plane_at_infinity_round_trip(which: str) -> None:
     o, d = slab.uvst_to_origin_dir(uvst)
     back, ok = slab.rays_to_uvst(o, d)
     assert ok.all()
-    assert np.abs(back - uvst).max() < 1e-12
+    record_error(f"uvst -> ray -> uvst, {which} plane at infinity", np.abs(back - uvst).max(), 1e-12)
 
 
 @pytest.mark.stability
-def test_rays_nearly_parallel_to_the_planes_are_invalid_not_nan() -> None:
+def test_rays_nearly_parallel_to_the_planes_are_invalid_not_nan(record_error) -> None:
     """Rays within 1e-6 rad of parallel to the slab planes: finite uvst, all invalid."""
     slab = parallel_slab()
     ang = np.array([1e-6, 1e-7, 1e-9, 0.0, -1e-6])
     d = np.stack([np.cos(ang), np.zeros_like(ang), np.sin(ang)], axis=1)
     o = np.tile([0.0, 0.0, -1.0], (len(ang), 1))
     uvst, ok = slab.rays_to_uvst(o, d)
-    assert np.isfinite(uvst).all()
-    assert not ok.any()
+    record_error("rays 0..1e-6 rad from parallel: non-finite uvst", (~np.isfinite(uvst)).sum(), 0,
+                 "values")
+    record_error("rays 0..1e-6 rad from parallel: taken as valid", ok.sum(), 0, "rays")
 
 
 @pytest.mark.stability
-def test_camera_exactly_on_uv_plane() -> None:
+def test_camera_exactly_on_uv_plane(record_error) -> None:
     """A camera at a uv point: every valid pixel's u, v equals the camera's (< 1e-12)."""
     slab = parallel_slab()
     cam = PinholeCamera(60, 60, 31.5, 31.5, 64, 64, look_at([0.2, -0.1, 0.0], [0, 0, 5]))
     uvst, valid = camera_uvst(cam, slab)
     assert valid.mean() > 0.1
-    assert np.allclose(uvst[valid][:, 0], 0.6, atol=1e-12)
-    assert np.allclose(uvst[valid][:, 1], 0.45, atol=1e-12)
+    err = np.abs(uvst[valid][:, :2] - [0.6, 0.45]).max()
+    record_error("camera on the uv plane: u, v of every pixel", err, 1e-12)
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e4])
 @pytest.mark.stability
-def test_float32_against_float64_at_scale(scale: float) -> None:
+def test_float32_against_float64_at_scale(scale: float, record_error) -> None:
     """Coordinates at 1e4 (mm): evaluating the per-camera pixel maps in float32 moves st by
     < 0.01 st pixels (256 samples), and float64 matches exact ray intersection < 1e-9."""
     slab = parallel_slab(scale=scale, nst=256)
@@ -175,20 +178,24 @@ def test_float32_against_float64_at_scale(scale: float) -> None:
     h32 = p.astype(np.float32) @ m.A_st.astype(np.float32).T
     st64 = h64[..., :2] / h64[..., 2:]
     st32 = h32[..., :2] / h32[..., 2:]
-    assert np.abs(st64 - st32).max() * 256 < 0.01
+    record_error(f"pixel maps in float32 at scale {scale:g}", np.abs(st64 - st32).max() * 256, 0.01,
+                 "st px")
     uvst, valid = camera_uvst(cam, slab)
     d = cam.pixel_directions()
     ref, ok = slab.rays_to_uvst(np.broadcast_to(cam.centre, d.shape), d)
     assert (ok == valid).mean() > 0.999
-    assert np.abs(ref[valid & ok] - uvst[valid & ok]).max() < 1e-9
+    record_error(f"pixel maps vs exact intersection at scale {scale:g}",
+                 np.abs(ref[valid & ok] - uvst[valid & ok]).max(), 1e-9)
 
 
 @pytest.mark.stability
-def test_camera_behind_every_slab_sees_nothing() -> None:
+def test_camera_behind_every_slab_sees_nothing(record_error) -> None:
+    """Bound: a camera beyond st, or between the planes facing uv, sees no valid pixel."""
     slab = parallel_slab()
     cam = PinholeCamera(60, 60, 31.5, 31.5, 64, 64, look_at([0, 0, 10], [0, 0, 20]))
     assert slab_pixel_map(cam, slab).culled
-    assert not camera_uvst(cam, slab)[1].any()
+    record_error("camera beyond st: valid pixels", camera_uvst(cam, slab)[1].sum(), 0, "px")
     # between the planes looking back at uv: lines run st -> uv, wrong orientation
     cam2 = PinholeCamera(60, 60, 31.5, 31.5, 64, 64, look_at([0, 0, 2], [0, 0, -5]))
-    assert not camera_uvst(cam2, slab)[1].any()
+    record_error("camera between the planes facing uv: valid pixels", camera_uvst(cam2, slab)[1].sum(),
+                 0, "px")

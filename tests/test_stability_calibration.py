@@ -51,6 +51,7 @@ def test_nearly_collinear_carriage_positions(record_error, plan: np.ndarray,
         geom = solve_gantry(observe(true, poses, 0.15), GANTRY_SPEC, GANTRY_LENS)
     except GantryCalibrationError as exc:
         assert ("x_axis" in str(exc) or "y_axis" in str(exc)) and "spread along" in str(exc)
+        record_error.was_refused(f"gantry, carriage {eps_mm:g} mm off a line", exc)
         return
     err = np.linalg.norm(geom.T_ref_cam(plan)[:, :3, 3] - true.T_ref_cam(plan)[:, :3, 3], axis=1)
     record_error(f"gantry, carriage {eps_mm:g} mm off a line: camera centres", float(err.max()),
@@ -82,6 +83,7 @@ def test_nearly_fronto_parallel_board_sets(record_error, tilt_deg: float) -> Non
     except CalibrationError as exc:
         assert "fronto-parallel" in str(exc) and "add views" in str(exc)
         assert tilt_deg < 10, "a well-tilted set must not be refused"
+        record_error.was_refused(f"intrinsics, views tilted <= {tilt_deg:g} deg", exc)
         return
     rel = np.abs(res.lens.fxy / TRUE.fxy - 1)
     record_error(f"intrinsics, views tilted <= {tilt_deg:g} deg: focal length", float(rel.max()),

@@ -172,15 +172,15 @@ def test_plane_at_infinity_round_trip_within_1e_12(record_error, which: str) -> 
         prop()
 
 
-def test_both_planes_at_infinity_is_refused() -> None:
+def test_both_planes_at_infinity_is_refused(record_error) -> None:
     """No rays: two quads at infinity are refused with a GeometryError saying so."""
     rng = np.random.default_rng(0)
-    with pytest.raises(GeometryError, match="cannot both lie at infinity"):
+    with record_error.refused("both planes at infinity", GeometryError, "cannot both lie at infinity"):
         LightSlab(infinite_quad(rng, 1.0), infinite_quad(rng, 1.0), (4, 4), (4, 4))
 
 
 # -- grazing rays -----------------------------------------------------------------------------------
-def test_rays_nearly_parallel_to_the_planes_stay_finite_and_invalid() -> None:
+def test_rays_nearly_parallel_to_the_planes_stay_finite_and_invalid(record_error) -> None:
     """Rays at 1e-15 .. 1e-1 rad to both (random, projective) slab planes, from anywhere
     at scales 1e-6 .. 1e6: uvst always finite; they meet the planes far outside the quads,
     so none is valid."""
@@ -198,10 +198,15 @@ def test_rays_nearly_parallel_to_the_planes_stay_finite_and_invalid() -> None:
         d = np.cos(ang)[:, None] * t + np.sin(ang)[:, None] * n
         o = rng.uniform(-3, 3, (64, 3)) * s
         uvst, ok = slab.rays_to_uvst(o, d)
+        bad.observe((~np.isfinite(uvst)).sum())
+        valid.observe(ok.sum())
         assert np.isfinite(uvst).all()
         assert not ok.any()
 
-    prop()
+    bad, valid = Worst(), Worst()
+    with record_error.measure("rays 1e-15..1e-1 rad to the planes: non-finite uvst", 0, bad, "values"), \
+            record_error.measure("rays 1e-15..1e-1 rad to the planes: taken as valid", 0, valid, "rays"):
+        prop()
 
 
 def grazing_slab(alpha: float, s: float) -> LightSlab:
@@ -242,7 +247,7 @@ def test_grazing_rays_round_trip_within_1e_9(record_error) -> None:
         prop()
 
 
-def test_rays_in_the_uv_plane_are_invalid_and_finite() -> None:
+def test_rays_in_the_uv_plane_are_invalid_and_finite(record_error) -> None:
     """Rays lying exactly in the uv plane (direction in it, origin on it): no NaN, no
     valid line (the line meets the plane everywhere: no unique uv point)."""
     slab = projective_slab(7)
@@ -251,8 +256,8 @@ def test_rays_in_the_uv_plane_are_invalid_and_finite() -> None:
     c = slab.uv.corners_xyzw
     d = c[1, :3] / c[1, 3] - c[0, :3] / c[0, 3]
     uvst, ok = slab.rays_to_uvst(o, np.broadcast_to(d, o.shape))
-    assert np.isfinite(uvst).all()
-    assert not ok.any()
+    record_error("rays in the uv plane: non-finite uvst", (~np.isfinite(uvst)).sum(), 0, "values")
+    record_error("rays in the uv plane: taken as valid", ok.sum(), 0, "rays")
 
 
 # -- cameras on a plane, at any scale -----------------------------------------------------------

@@ -160,7 +160,7 @@ def test_st_plane_at_infinity_map_ignores_camera_position(record_error) -> None:
         prop()
 
 
-def test_camera_in_the_st_plane_is_refused() -> None:
+def test_camera_in_the_st_plane_is_refused(record_error) -> None:
     """A centre of projection exactly in the st plane sees it edge-on (the homography has
     rank 2, every sample on one image line): refused with a KeystoneError that says so,
     at every scale."""
@@ -168,7 +168,8 @@ def test_camera_in_the_st_plane_is_refused() -> None:
         s = 10.0**e
         T = look_at(np.array([0.0, -300.0, 500.0]) * s, np.array([0.0, 0.0, 500.0]) * s,
                     up=[0, 0, -1])
-        with pytest.raises(KeystoneError, match=r"lies in the st plane.*edge-on"):
+        with record_error.refused(f"camera in the st plane, scale 1e{e}", KeystoneError,
+                                  r"lies in the st plane.*edge-on"):
             build_keystone_map(slab_at(s), T, LENS)
 
 
@@ -191,9 +192,9 @@ def test_camera_next_to_the_st_plane_maps_exactly(record_error, k: int) -> None:
                  "px")
 
 
-def test_non_finite_pose_is_refused() -> None:
+def test_non_finite_pose_is_refused(record_error) -> None:
     """A NaN in T_world_cam is refused with a KeystoneError naming the matrix."""
     T = np.eye(4)
     T[0, 3] = np.nan
-    with pytest.raises(KeystoneError, match="finite 4x4"):
+    with record_error.refused("NaN in T_world_cam", KeystoneError, "finite 4x4"):
         build_keystone_map(slab_at(1.0), T, LENS)

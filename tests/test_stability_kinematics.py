@@ -149,8 +149,9 @@ def test_aim_puts_the_target_on_the_optical_axis_within_1e_6_rad(record_error) -
         ([5000.0, 0.0, 10.0], "missed by"),  # 89.9 degrees to the side: beyond pan +-1.5
     ],
 )
-def test_aim_refuses_unreachable_targets(target: list[float], words: str) -> None:
+def test_aim_refuses_unreachable_targets(target: list[float], words: str, record_error) -> None:
     """A target the pan/tilt range cannot face is refused (GantryCalibrationError naming
     the target and why), never answered with a pose facing away from it or beside it."""
-    with pytest.raises(GantryCalibrationError, match=rf"cannot aim at .*{words}"):
+    with record_error.refused(f"aim at an unreachable target ({words})", GantryCalibrationError,
+                              rf"cannot aim at .*{words}"):
         aim(GantryGeometry.nominal(), 0.0, 0.0, np.array(target))
