@@ -118,9 +118,9 @@ def viewer_knobs(v: J) -> list[Knob]:
     for mode in sorted({r["mode"] for r in v.get("rows", [])}):
         rows = [r for r in v["rows"] if r["mode"] == mode]
         raw_cpu = [r["cpu_ms_per_frame"] for r in rows if r["layout"] == "raw"]
-        pts = [Point("CPU, raw", raw_cpu[0], INF, v.get("frames", 1), None)] if raw_cpu else []
+        pts = [Point("CPU raw", raw_cpu[0], INF, v.get("frames", 1), None)] if raw_cpu else []
         for r in rows:
-            pts.append(Point(f"browser, {r['layout']}", r["page_ms_per_frame"],
+            pts.append(Point(f"browser {r['layout']}", r["page_ms_per_frame"],
                              _f(r.get("psnr_vs_cpu_db")), v.get("frames", 1), None,
                              {"x CPU speed": r.get("speed_vs_cpu"),
                               "texture vs raw": r.get("texture_vs_raw")}))
