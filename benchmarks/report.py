@@ -94,7 +94,8 @@ def report(d: Path, meta: dict[str, Any] | None = None) -> tuple[Path, Path]:
     """Collate ``d``'s JSON into ``d/report.md`` and ``d/report.html``."""
     knobs, missing = collect(d)
     runs = _load(d, "report_runs") or {}
-    meta = {"machine": runs.get("machine") or machine(),
+    # the runs record what differs from now (the load when they started)
+    meta = {"machine": {**machine(), **(runs.get("machine") or {})},
             "date": runs.get("date") or dt.date.today().isoformat(),
             "command": runs.get("command") or f"python benchmarks/report.py --dir {d}",
             "wall_s": runs.get("wall_s"), "steps": runs.get("steps", []), **(meta or {})}

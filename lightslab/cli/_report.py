@@ -12,7 +12,6 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -59,16 +58,6 @@ def find_benchmarks() -> Path | None:
     root = Path(__file__).resolve().parents[2]
     d = root / "benchmarks"
     return d if (d / "report.py").is_file() else None
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _last_line(*texts: str) -> str:
@@ -160,8 +149,8 @@ def report_cmd(
             progress.console.print(f"{s.name}: {mark} ({r['wall_s']:.0f} s)")
             progress.advance(task)
     wall = time.perf_counter() - t0
-    runs = {"machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "load_avg": load,
-                        "platform": platform.platform(), "python": platform.python_version()},
+    # the collator describes the machine; only the load at the start is the runs' own
+    runs = {"machine": {"load_avg": load},
             "date": dt.date.today().isoformat(), "quick": quick, "wall_s": round(wall, 1),
             "command": f"lightslab report --out {shown}" + (" --quick" if quick else "")
             + (f" --only {only}" if only else ""),

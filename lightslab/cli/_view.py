@@ -11,6 +11,7 @@ import uvicorn
 from rich.console import Console
 
 from lightslab.compression import read_lfz
+from lightslab.lightfield import MANIFEST_NAME
 from lightslab.lightfield.formats import load_lightfield
 from lightslab.viewer import SourceData, StoreData, ViewerData, ViewerDataError, viewer_app
 
@@ -35,7 +36,7 @@ def viewer_data_for(path: Path) -> ViewerData:
         if path.is_file() and path.suffix.lower() == ".lfz":
             source, header = read_lfz(path)
             return SourceData(source, path.name, str(header.settings.get("mode", "paper")))
-        if path.is_dir() and (path / "lightfield.json").is_file():
+        if path.is_dir() and (path / MANIFEST_NAME).is_file():
             data = StoreData(path, path.name)
             data.manifest()  # opens the store now, so a broken one is refused here
             return data

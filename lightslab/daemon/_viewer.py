@@ -9,6 +9,7 @@ from typing import Any
 
 from starlette.responses import JSONResponse
 
+from lightslab.lightfield import MANIFEST_NAME
 from lightslab.viewer import StoreData, ViewerData, ViewerDataError, viewer_app
 
 from ._auth import is_loopback, token_matches
@@ -22,7 +23,7 @@ _UNFINISHED = {DaemonState.SCANNING, DaemonState.PAUSING, DaemonState.PAUSED,
 def _newest_scan(service: Service) -> ViewerData:
     for rec in reversed(service.list_scans()):
         out = Path(rec.output)
-        if (out / "lightfield.json").is_file():  # calibration scans write no light field
+        if (out / MANIFEST_NAME).is_file():  # calibration scans write no light field
             return StoreData(out, f"scan {rec.id}", live=rec.state in _UNFINISHED)
     raise ViewerDataError("the daemon has run no light field scan yet: start one "
                           "(lightslab scan RECIPE) and this page shows it filling in", 503)

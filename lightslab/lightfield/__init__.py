@@ -27,6 +27,7 @@ from ._source import (
     unpack_rgb,
 )
 from ._store import (
+    MANIFEST_NAME,
     LightFieldStore,
     StoreError,
     image_checksum,
@@ -46,6 +47,7 @@ from ._vq import (
 )
 
 __all__ = [
+    "MANIFEST_NAME",
     "AnalyticScene",
     "CameraError",
     "GeometryError",

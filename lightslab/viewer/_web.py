@@ -212,17 +212,15 @@ class StoreData:
             raise ViewerDataError(str(exc), 422) from exc
 
     @staticmethod
-    def _captured(store: LightFieldStore, k: int) -> NDArray[np.bool_]:
-        nv, nu = store.slabs[k].shape[:2]
-        mask = np.ones((nv, nu), bool)
-        for kk, iv, iu in store.missing_images():
-            if kk == k:
-                mask[iv, iu] = False
-        return mask
+    def _captured(store: LightFieldStore) -> list[NDArray[np.bool_]]:
+        masks = [np.ones(s.shape[:2], bool) for s in store.slabs]
+        for k, iv, iu in store.missing_images():
+            masks[k][iv, iu] = False
+        return masks
 
     def manifest(self) -> dict[str, Any]:
         store = self._open()
-        masks = [self._captured(store, k) for k in range(len(store.slabs))]
+        masks = self._captured(store)
         total = sum(m.size for m in masks)
         got = sum(int(m.sum()) for m in masks)
         live = self.live and got < total and not store.metadata.get("complete", False)
