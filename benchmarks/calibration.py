@@ -24,6 +24,7 @@ from typing import Any
 import cv2
 import mrcal
 import numpy as np
+from _timing import time_runs
 
 from lightslab.calibration import (
     FILTERS,
@@ -48,14 +49,8 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 def timed_spread(fn: Any, repeat: int) -> tuple[float, float]:
     """Median ms of ``repeat`` calls after a warm-up, and their (max - min) / median."""
-    fn()
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    med = float(np.median(ts))
-    return med * 1e3, float((max(ts) - min(ts)) / med)
+    t = time_runs(fn, repeat=repeat, warmup=1)
+    return t.median_ms, t.spread
 
 
 def timed(fn: Any, repeat: int) -> float:
@@ -159,7 +154,7 @@ def bench_sim(filters: tuple[str, ...] = FILTERS) -> dict[str, Any]:
     for iu, iv in ((0, 0), (3, 3), (1, 2), (3, 0)):
         X = slab.uv.tex_to_xyzw(slab.index_to_uv(np.array([iu, iv], float)))
         X = X[:3] / X[3]
-        rig.set_joint_positions({"x": X[0] / 1000, "y": X[2] / 1000, "turntable": 0.0})
+        rig.set_joint_positions({"x": X[0], "y": X[2], "turntable": 0.0})  # mm
         rig.aim_at([0.0, 0.0, 0.0])
         img = rig.render()
         ideal = render_slab_image(rig, slab, iv, iu)

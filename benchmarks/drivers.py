@@ -22,11 +22,11 @@ import select
 import socket
 import statistics
 import threading
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import serial
+from _timing import time_runs
 
 from lightslab.daemon import open_rig_with_twins
 from lightslab.drivers import (
@@ -48,14 +48,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _median_ms(fn: Callable[[], object], n: int) -> float:
-    for _ in range(5):
-        fn()
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1000.0
+    return time_runs(fn, repeat=n, warmup=5).median_ms
 
 
 def pty_echo_baseline(n: int, request: int, reply: int) -> float:
@@ -145,7 +138,7 @@ def latency_rows(n: int) -> list[dict[str, object]]:
                          "baseline_ms": base, "baseline": label})
             mb.close()
     with GrblTwin(plant) as twin:
-        ctl = GrblController(twin.path, {"X": 1000.0, "Y": 1000.0})
+        ctl = GrblController(twin.path, {"X": 1.0, "Y": 1.0})  # mm
         ms = _median_ms(ctl.status, n)
         base = pty_echo_baseline(n, 1, 60)
         rows.append({"protocol": "grbl (? status report)", "ms": ms, "baseline_ms": base,
@@ -168,13 +161,13 @@ def pose_to_capture(use_sim: bool, steps: int = 3) -> dict[str, float]:
         clock = twins.plant.clock
         measured, ideal = [], []
         for k in range(steps):
-            pose = {**pose, "x": 0.01 * (k + 1)}
+            pose = {**pose, "x": 10.0 * (k + 1)}  # mm
             t0 = clock.now()
             duration = twins.plant.spec("x")
             rig.move_pose(pose)
-            eta = 0.01 / duration.v_max + duration.v_max / duration.a_max
-            if duration.v_max**2 / duration.a_max > 0.01:  # triangular profile
-                eta = 2.0 * (0.01 / duration.a_max) ** 0.5
+            eta = 10.0 / duration.v_max + duration.v_max / duration.a_max
+            if duration.v_max**2 / duration.a_max > 10.0:  # triangular profile
+                eta = 2.0 * (10.0 / duration.a_max) ** 0.5
             rig.capture()
             measured.append(clock.now() - t0)
             ideal.append(eta + 1.0 / rig.camera.fps if rig.camera else eta)

@@ -18,9 +18,11 @@ import argparse
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from _timing import time_runs
 from rich.console import Console
 from rich.table import Table
 
@@ -68,18 +70,13 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
-def timed_ms(fn, frames: int) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+def timed_ms(fn: Callable[[], object], frames: int) -> tuple[float, float]:
     """Median ms over ``frames`` calls and the spread (max - min) / median."""
-    times = []
-    for _ in range(frames):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    med = float(np.median(times))
-    return 1e3 * med, float((max(times) - min(times)) / med)
+    t = time_runs(fn, repeat=frames, warmup=0)
+    return t.median_ms, t.spread
 
 
-def median_ms(fn, frames: int) -> float:  # type: ignore[no-untyped-def]
+def median_ms(fn: Callable[[], object], frames: int) -> float:
     return timed_ms(fn, frames)[0]
 
 

@@ -19,6 +19,7 @@ import argparse
 import datetime as dt
 import json
 import math
+import os
 import re
 import sys
 from pathlib import Path
@@ -122,8 +123,12 @@ def report(d: Path, meta: dict[str, Any] | None = None) -> tuple[Path, Path]:
             plots[k.name] = rel
     summary_png(knobs, d / "report.png")
     md, page = d / "report.md", d / "report.html"
-    md.write_text(write_md(knobs, plots, meta, missing))
-    page.write_text(write_html(knobs, pngs, meta, missing))
+    # each through a temporary name: an interrupted collation leaves no half-written page
+    for path, text in ((md, write_md(knobs, plots, meta, missing)),
+                       (page, write_html(knobs, pngs, meta, missing))):
+        tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
+        tmp.write_text(text)
+        os.replace(tmp, path)
     return md, page
 
 

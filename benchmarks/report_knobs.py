@@ -273,7 +273,44 @@ def daemon_costs(s: J) -> Knob:
 
 
 #: benchmark name -> (its knobs from its JSON and, where used, the others' JSON)
+def depth_knobs(d: J) -> list[Knob]:
+    """The depth estimator's knobs (estimation time against hold-out PSNR) and the render
+    modes' frame times (benchmarks/depth.py)."""
+    nk, nw = d.get("kept_views", ["?", "?"]), d.get("withheld_views", "?")
+    held = (f"{d.get('dataset', 'Lego Knights').rstrip('/').split('/')[-1]}: {nk[0]} x {nk[1]}"
+            f" views kept, {nw} withheld views rendered and compared with the photographs")
+    rows = d.get("rows", [])
+    out = [Knob(
+        "depth estimator", "depth", "s (estimate)", "PSNR dB, withheld views",
+        f"{held}; wall-clock estimation time of one run per setting",
+        "uvst with the fixed focal plane, same run (0 s: nothing to estimate)",
+        [Point(r["method"], _f(r["estimate_s"]), _f(r["psnr_db"]), 1, None,
+               {"worst view dB": r.get("worst_db"),
+                "lowest gain vs uvst dB": r.get("min_gain_vs_uvst_db")})
+         for r in rows if not r["method"].startswith("uv (")])]
+    ft = d.get("frame_time", {})
+    by: dict[str, J] = {}
+    for r in rows:  # the first row of each method: its default setting
+        by.setdefault(r["method"].split(":")[0].split(" (")[0], r)
+    if ft and "uvst" in by and "depth" in by:
+        pts = []
+        for view in ("uv", "camera"):
+            for mode in ("uvst", "depth"):
+                t = ft.get(f"{view}_{mode}")
+                if t:
+                    pts.append(Point(f"{mode}, {view} view", _f(t["median_ms"]),
+                                     _f(by[mode]["psnr_db"]), d.get("frames", 1),
+                                     t.get("spread"), {"x uvst": t.get("ratio_to_uvst")}))
+        out.append(Knob(
+            "render mode with depth", "depth", "ms/frame", "PSNR dB, withheld views",
+            f"{held}; median frame time of {d.get('frames', '?')} frames per timed run "
+            "(PSNR is the hold-out's, over uv views)",
+            "uvst, same view, same run", pts))
+    return out
+
+
 MAKERS: dict[str, Callable[[J, dict[str, J]], list[Knob]]] = {
+    "depth": lambda r, _: depth_knobs(r),
     "render": lambda r, _: render_knobs(r),
     "viewer": lambda r, _: viewer_knobs(r),
     "compression": lambda r, _: lfz_knobs(r),

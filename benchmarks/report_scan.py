@@ -114,7 +114,7 @@ def pointing_error(store: Path) -> dict[str, float]:
     for p in sorted((store / "raw").glob("*.json")):
         s = json.loads(p.read_text())
         c, r = s["joints_commanded"], s["joints_read_back"]
-        lin.append(1e3 * max(abs(c[j] - r[j]) for j in ("x", "y") if j in c))
+        lin.append(max(abs(c[j] - r[j]) for j in ("x", "y") if j in c))  # mm
         ang.append(float(np.degrees(max(abs(c[j] - r[j]) for j in ("pan", "tilt") if j in c))))
     return {"pointing_mm_max": max(lin), "pointing_deg_max": max(ang),
             "pointing_mm_median": statistics.median(lin)}

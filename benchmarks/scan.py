@@ -82,7 +82,6 @@ sys.path.insert(0, str(REPO))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import pycolmap  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
@@ -105,8 +104,8 @@ from lightslab.daemon import (  # noqa: E402
     plan_for,
 )
 from lightslab.drivers import load_rig_devices  # noqa: E402
+from lightslab.lightfield import F64  # noqa: E402
 
-F64 = NDArray[np.float64]
 RECIPES = REPO / "configs" / "recipes"
 ETA_FRACTIONS = (0.10, 0.25, 0.50, 0.75)
 FINAL = (DaemonState.DONE, DaemonState.FAULTED, DaemonState.ABORTED, DaemonState.ESTOPPED)

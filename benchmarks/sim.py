@@ -29,6 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
+from _timing import time_runs  # noqa: E402
 
 from lightslab.lightfield import PinholeCamera, look_at  # noqa: E402
 from lightslab.simulation import (  # noqa: E402
@@ -45,13 +46,8 @@ SCENE = REPO / "configs" / "scenes" / "default.yaml"
 
 def best_ms(fn: Callable[[], object], n: int) -> float:
     """Fastest of ``n`` calls after a warm-up (the least disturbed by other load)."""
-    fn()  # warm-up: renderer creation, caches
-    times = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t) * 1e3)
-    return min(times)
+    # the warm-up creates the renderer and fills caches
+    return time_runs(fn, repeat=n, warmup=1).min_ms
 
 
 #: spread of each interleaved timing, (max - min) / median of its runs, by label
@@ -127,7 +123,7 @@ def main() -> None:
                                   lambda: rig.render(cam256), args.frames, label=name)
         effects_ms[name], ratios[name] = ms, ms / base
         if name in ("servo_dynamics", "backlash"):
-            sim.set_joint_targets({"x": 0.1})
+            sim.set_joint_targets({"x": 100.0})  # mm
             step_ms[name] = best_ms(lambda sim=sim: sim.step(0.02), args.frames)
         sim.close()
 

@@ -25,7 +25,6 @@ import json
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +38,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
 from _browser import Browser, ViewerServer, cam_fragment, missing_requirements, psnr  # noqa: E402
+from _timing import time_runs  # noqa: E402
 
 from lightslab.compression import MODES, CompressionSettings, compress_lightfield, load_lfz  # noqa: E402
 from lightslab.lightfield import LightField, PinholeCamera, look_at  # noqa: E402
@@ -124,13 +124,8 @@ def page_ms(browser: Browser, frames: int, repeats: int) -> float:
 
 
 def cpu_ms(src: Any, cam: Any, mode: str, frames: int) -> float:
-    render_camera(src, cam, mode=mode)  # compile or load the kernel, pack the source
-    times = []
-    for _ in range(frames):
-        t0 = time.perf_counter()
-        render_camera(src, cam, mode=mode)
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+    # the warm-up compiles or loads the kernel and packs the source
+    return time_runs(lambda: render_camera(src, cam, mode=mode), repeat=frames, warmup=1).median_ms
 
 
 def texture_bytes(info: dict[str, Any]) -> int | None:

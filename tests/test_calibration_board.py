@@ -155,10 +155,11 @@ def test_no_board_wrong_board_unreadable(tmp_path: Path) -> None:
 def test_bad_board_yaml(tmp_path: Path) -> None:
     p = tmp_path / "board.yaml"
     p.write_text("dictionary: DICT_APRILTAG_36h11\nsquares: [14, 10]\n")
-    with pytest.raises(BoardError, match=r"board.yaml: missing keys \['square_mm', 'marker_mm'\]"):
+    with pytest.raises(BoardError, match=r"board.yaml:1:1: square_mm: Field required; .*"
+                       r"board.yaml:1:1: marker_mm: Field required$"):
         load_board(p)
     p.write_text("squares: [14, 10\n")
-    with pytest.raises(BoardError, match=r"board.yaml:\d+: not valid YAML"):
+    with pytest.raises(BoardError, match=r"board.yaml:\d+:\d+: YAML syntax error"):
         load_board(p)
     p.write_text(
         "dictionary: DICT_APRILTAG_36h11\nsquares: [14, 10]\nsquare_mm: 20\nmarker_mm: 25\n"

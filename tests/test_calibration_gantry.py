@@ -224,7 +224,9 @@ def test_cli_gantry_from_images(tmp_path: Path) -> None:
             str(cam),
         ],
     )
-    assert r.exit_code == 2 and "bad.yaml: capture 0 lacks" in " ".join(r.output.split())
+    out = " ".join(r.output.split())
+    assert r.exit_code == 2 and "bad.yaml:1:12: captures.0.y_mm: Field required" in out, out
+    assert "Traceback" not in r.output
 
 
 def test_cli_plan_writes_pose_list(tmp_path: Path) -> None:
@@ -254,3 +256,25 @@ def test_cli_plan_writes_pose_list(tmp_path: Path) -> None:
         d["captures"][0]
     )
     assert d["predicted_sigma"]["pan_point_mm"] < 0.2
+
+
+def test_gantry_file_refused_at_its_line(tmp_path: Path) -> None:
+    """A hand-edited gantry.yaml is read through the YAML loader: a typo'd key and a zero
+    axis are refused at file:line with the field, and a saved file round-trips."""
+    g = GantryGeometry.nominal()
+    p = g.save(tmp_path / "gantry.yaml")
+    back = GantryGeometry.load(p)
+    np.testing.assert_allclose(back.x_axis, g.x_axis)
+    np.testing.assert_allclose(back.turntable_point_mm, g.turntable_point_mm)
+    text = p.read_text()
+    (tmp_path / "typo.yaml").write_text(text.replace("tilt_axis:", "tilt_axes:"))
+    with pytest.raises(GantryCalibrationError, match=r"typo\.yaml:\d+:\d+: tilt_axes"):
+        GantryGeometry.load(tmp_path / "typo.yaml")
+    bad = text.replace("pan_axis:\n  direction:\n  - 0.0\n  - -1.0\n  - 0.0",
+                       "pan_axis:\n  direction:\n  - 0.0\n  - 0.0\n  - 0.0")
+    assert bad != text
+    (tmp_path / "zero.yaml").write_text(bad)
+    with pytest.raises(GantryCalibrationError, match=r"zero\.yaml:\d+:\d+: pan_axis\.direction"):
+        GantryGeometry.load(tmp_path / "zero.yaml")
+    with pytest.raises(GantryCalibrationError, match="no such gantry file"):
+        GantryGeometry.load(tmp_path / "missing.yaml")

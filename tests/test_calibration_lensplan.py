@@ -59,7 +59,7 @@ def test_lens_fitted_from_a_planned_set_in_the_sim() -> None:
                                 nominal=GantryNominal(turntable_point_mm=(0.0, 0.0, 500.0)))
         dets = []
         for i, p in enumerate(poses):
-            sim.set_joint_positions({"x": p[0] / 1e3, "y": p[1] / 1e3, "pan": p[2],
+            sim.set_joint_positions({"x": p[0], "y": p[1], "pan": p[2],
                                      "tilt": p[3], "turntable": p[4]})
             with contextlib.suppress(DetectionError):
                 dets.append(detect_corners(sim.render(), spec, source=f"pose {i}"))

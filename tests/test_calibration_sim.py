@@ -52,7 +52,7 @@ def test_reprojected_slab_matches_ideal_slab(rig: SimRig) -> None:
     for iu, iv in ((0, 0), (3, 3), (1, 2)):
         X = slab.uv.tex_to_xyzw(slab.index_to_uv(np.array([iu, iv], dtype=np.float64)))
         X = X[:3] / X[3]
-        rig.set_joint_positions({"x": X[0] / 1000, "y": X[2] / 1000, "turntable": 0.0})
+        rig.set_joint_positions({"x": X[0], "y": X[2], "turntable": 0.0})  # mm
         pan, tilt = rig.aim_at([0.0, 0.0, 0.0])
         assert abs(pan) + abs(tilt) > 0.2  # really a rotated (keystoned) capture
         capture = rig.render()
@@ -137,7 +137,7 @@ def test_full_pipeline_through_sim_board_and_lens_distortion() -> None:
         obs, dets, truth = [], [], []
         for i, p in enumerate(poses):
             sim.set_joint_positions(
-                {"x": p[0] / 1000, "y": p[1] / 1000, "pan": p[2], "tilt": p[3], "turntable": p[4]}
+                {"x": p[0], "y": p[1], "pan": p[2], "tilt": p[3], "turntable": p[4]}
             )
             img = sim.render()
             try:

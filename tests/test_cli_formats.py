@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from lightslab.cli import app
-from lightslab.lightfield._store import LightFieldStore, open_lightfield
+from lightslab.lightfield import LightFieldStore, open_lightfield
 from lightslab.lightfield.formats import read_lightpack
 
 runner = CliRunner()
@@ -152,7 +152,7 @@ def test_cli_errors_are_one_line(cli_stores: dict[str, Path], tmp_path: Path) ->
     res = runner.invoke(
         app, ["import", "lightpack", str(lid_of(cli_stores)), "--out", str(cli_stores["dragon"])]
     )
-    assert res.exit_code == 2 and "use overwrite" in flat(res.output)
+    assert res.exit_code == 2 and "--overwrite" in flat(res.output)
     assert open_lightfield(cli_stores["dragon"]).slabs[0].name == "N4/dragon"
     res = runner.invoke(app, ["info", str(tmp_path / "nothing")])
     assert res.exit_code == 2 and "no such light field" in flat(res.output)

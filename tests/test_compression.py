@@ -31,7 +31,8 @@ from lightslab.compression import (
     read_lfz,
 )
 from lightslab.lightfield import GeometryError, LightField, LightSlab, Quad, VQSource, unpack_rgb
-from lightslab.lightfield._vq import LANE_BIAS, MAX_STAGES, VQStage, _unbias_lanes
+from lightslab.lightfield.sources import LANE_BIAS, MAX_STAGES, VQStage
+from lightslab.lightfield.sources._lanes import unbias_lanes as _unbias_lanes
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -344,8 +345,11 @@ def test_target_ratio_picks_best_reaching(tmp_path: Path) -> None:
     assert psnr(lf, res.source) == pytest.approx(max(t["psnr_db"] for t in ok), abs=1e-9)
     assert (tmp_path / "r.lfz").stat().st_size == res.file_bytes
     assert load_lfz(tmp_path / "r.lfz").stages[0].n_codewords == res.settings.codebook
-    with pytest.raises(ValueError, match="no mode reaches"):
+    with pytest.raises(ValueError, match=r"no setting reaches 1e\+06:1.*at most"):
         compress_to_ratio(lf, tmp_path / "x.lfz", 1e6, FAST, candidates=cands[:1])
+    # within the header bound but beyond every candidate: refused after the search
+    with pytest.raises(ValueError, match="no mode reaches"):
+        compress_to_ratio(lf, tmp_path / "x.lfz", 100.0, FAST, candidates=cands[:1])
     # a family member that misses the ratio rules out its bigger codebooks
     small = compress_lightfield(lf, tmp_path / "s.lfz", cands[0])
     _, tried = compress_to_ratio(lf, tmp_path / "y.lfz", small.ratio * 1.01, FAST,

@@ -69,7 +69,7 @@ def test_cli_warp(tmp_path: Path) -> None:
     r = CliRunner().invoke(app, [
         "compress", str(tmp_path / "lf"), "--out", str(tmp_path / "x.lfz"), "--mode", "warp",
         "--phase-step", "3"])
-    assert r.exit_code == 2 and "phase_step must be 1, 2 or 4" in r.output
+    assert r.exit_code == 2 and "--phase-step must be 1, 2 or 4" in r.output
     assert not (tmp_path / "x.lfz").exists()
 
 

@@ -15,7 +15,8 @@ import pytest
 from test_compression import FAST, load_benchmark, synthetic_lf
 
 from lightslab.compression import compress_lightfield, load_lfz
-from lightslab.lightfield import RawSource, _vq
+from lightslab.lightfield import RawSource
+from lightslab.lightfield.sources import _vq
 
 
 @pytest.mark.parametrize(("mode", "tile", "extra", "kind"), [

@@ -28,8 +28,9 @@ from lightslab.compression import (
     psnr,
 )
 from lightslab.compression._tiles import crop_grid, tiles_to_grid
-from lightslab.lightfield import _vq, unpack_rgb
-from lightslab.lightfield._vqpred import ViewPrediction, shift_tables, warp_lanes
+from lightslab.lightfield import unpack_rgb
+from lightslab.lightfield.sources import _cells, _predictive, _vq
+from lightslab.lightfield.sources._prediction import ViewPrediction, shift_tables, warp_lanes
 
 
 def _load(path: Path, monkeypatch: Any, form: str) -> Any:
@@ -151,10 +152,10 @@ def test_warped_memory_is_what_is_allocated_and_bounded(tmp_path: Path,
     monkeypatch.setattr(_vq, "WARP_MIN_BUDGET", need - 1)
     monkeypatch.setattr(_vq, "WARP_BYTES_PER_SAMPLE", 0)
     small = load_lfz(res.path)
-    assert small.packed_fetch is _vq.fetch_vqp1_pow2
+    assert small.packed_fetch is _predictive.fetch_vqp1_pow2
     monkeypatch.setattr(_vq, "WARP_MIN_BUDGET", need)
     fits = load_lfz(res.path)
-    assert fits.packed_fetch is _vq.fetch_pw
+    assert fits.packed_fetch is _predictive.fetch_pw
     assert np.array_equal(small.decode_slab(1), fits.decode_slab(1))
 
 
@@ -166,12 +167,12 @@ def test_cells_fit_the_same_budget_or_are_not_built(tmp_path: Path, monkeypatch:
     src = load_lfz(res.path)
     ph, ptr, _pw = src.prediction.warp_parts(src.slabs)
     cell, cb = src.packed_src[:2]
-    assert src.packed_fetch is _vq.fetch_vqpc22
+    assert src.packed_fetch is _cells.fetch_vqpc22
     assert cell.nbytes == 8 * src.n_samples // 4  # one word per view and 2 x 2 st cell
     cells_need = ph.nbytes + cell.nbytes + cb.nbytes  # the codewords count too
     monkeypatch.setattr(_vq, "WARP_BYTES_PER_SAMPLE", 0)
-    for budget, kind in ((cells_need, _vq.fetch_vqpc22), (cells_need - 1, _vq.fetch_vqpw2222),
-                         (ph.nbytes + ptr.nbytes - 1, _vq.fetch_vqp1_pow2)):
+    for budget, kind in ((cells_need, _cells.fetch_vqpc22), (cells_need - 1, _predictive.fetch_vqpw2222),
+                         (ph.nbytes + ptr.nbytes - 1, _predictive.fetch_vqp1_pow2)):
         monkeypatch.setattr(_vq, "WARP_MIN_BUDGET", budget)
         got = load_lfz(res.path)
         assert got.packed_fetch is kind

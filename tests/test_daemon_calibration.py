@@ -97,7 +97,7 @@ def test_calibration_scan_recovers_the_misaligned_geometry(rig_dir: Path, calibr
         T_home = sim.camera_pose("mm")
         truth = []
         for p in poses:
-            sim.set_joint_positions({"x": p[0] / 1e3, "y": p[1] / 1e3, "pan": p[2],
+            sim.set_joint_positions({"x": p[0], "y": p[1], "pan": p[2],
                                      "tilt": p[3], "turntable": p[4]})
             truth.append(np.linalg.inv(T_home) @ sim.camera_pose("mm"))
     finally:

@@ -98,3 +98,15 @@ def test_trapezoid_profile() -> None:
     assert trapezoid_s(0.25, 1.0, 1.0) == pytest.approx(1.0)  # triangle: 2 sqrt(d / a)
     assert trapezoid_s(-3.0, 1.0, 1.0) == pytest.approx(4.0)  # d / v + v / a
     assert trapezoid_s(1.0, 1.0, 1.0) == pytest.approx(2.0)  # the boundary case
+
+
+def test_steps_are_in_mm_and_old_journals_still_load() -> None:
+    recipe = Recipe.model_validate({"uv_samples": (3, 2),
+                                    "slab": {"uv_x_mm": (-200, 200), "uv_y_mm": (-100, 100)}})
+    plan = build_plan(recipe, ScanGeometry.nominal(500.0))
+    s = plan.steps[0]
+    assert (s.x_mm, s.y_mm) == pytest.approx((-200.0, -100.0))
+    assert s.pose()["x"] == s.x_mm  # the drivers take mm for x and y
+    old = {**s.to_dict()}
+    old["x_m"], old["y_m"] = old.pop("x_mm") / 1e3, old.pop("y_mm") / 1e3
+    assert type(s).from_dict(old) == type(s).from_dict(s.to_dict())

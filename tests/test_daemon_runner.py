@@ -80,7 +80,7 @@ class FakeEngine:
 
     def capture(self, not_before_s: float, timeout_s: float) -> Frame:
         self.captures += 1
-        v = int(abs(self.pose["x"]) * 1000 + abs(self.pose["turntable"]) * 10) % 256
+        v = int(abs(self.pose["x"]) + abs(self.pose["turntable"]) * 10) % 256  # x in mm
         img = np.full((256, 256, 3), v, np.uint8)
         return Frame(img, time.monotonic(), 0.01, 0.0, self.captures)
 
@@ -147,7 +147,7 @@ def test_full_run_in_plan_order(tmp_path: Path, recipe: Path) -> None:
         assert len(eng.moves) == len(order) == 18
         # serpentine: consecutive steps are neighbours (one uv index apart or a turntable turn)
         assert [(m["turntable"], m["x"]) for m in eng.moves][:4] == [
-            (0.0, -0.1), (0.0, 0.0), (0.0, 0.1), (0.0, 0.1)]
+            (0.0, -100.0), (0.0, 0.0), (0.0, 100.0), (0.0, 100.0)]  # mm
         assert eng.parked == 1
         assert committed(svc, rec.id) == list(range(18))
         store = LightFieldStore.open(rec.output, "r")

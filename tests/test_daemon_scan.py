@@ -364,13 +364,13 @@ BAD_RECIPES = [
     ("wrong-type-nested", "camera:\n  exposure_s: fast\n",
      "2:15: camera.exposure_s: Input should be a valid number"),
     ("bad-range-order", "slab: {uv_x_mm: [250, -250]}\n",
-     "1:17: slab.uv_x_mm: Value error, range must be [low, high]"),
+     "1:17: slab.uv_x_mm: range must be [low, high]"),
     ("bad-range-bound", "name: bad\ncamera:\n  gain_db: 96\n",
      "3:12: camera.gain_db: Input should be less than or equal to 48"),
     ("bad-enum", "order: spiral\n", "1:8: order: Input should be 'serpentine' or 'raster'"),
-    ("bad-yaml", "name: bad\nslab: {uv_x_mm: [1, 2}\n", "2:22: not valid YAML"),
+    ("bad-yaml", "name: bad\nslab: {uv_x_mm: [1, 2}\n", "2:22: YAML syntax error"),
     ("not-a-mapping", "- name: bad\n- uv_samples: [3, 3]\n",
-     "1:1: a recipe is a mapping of keys, got list"),
+     "1:1: expected a mapping of keys, got list"),
 ]
 
 
@@ -392,7 +392,7 @@ def test_bad_recipe_reports_every_error(tmp_path: Path) -> None:
     with pytest.raises(RecipeError) as err:
         load_recipe(path)
     assert sorted(str(err.value).split("; ")) == [  # in the models' field order
-        f"{path}:2:1: uv_sample: unknown key",
+        f"{path}:2:1: uv_sample: unknown key (did you mean 'uv_samples'?)",
         f"{path}:4:12: settle.dwell_s: Input should be greater than or equal to 0"]
     with pytest.raises(RecipeError, match="no such recipe file"):
         load_recipe(tmp_path / "missing.yaml")

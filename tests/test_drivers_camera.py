@@ -50,7 +50,7 @@ def test_is_a_camera_and_sets_exposure_and_gain(camera: OpenCVCamera,
 def test_no_frame_predates_the_move(camera: OpenCVCamera, twin: SimCameraTwin,
                                     plant: MotionPlant) -> None:
     camera.capture()
-    plant.move("x", 0.2)
+    plant.move("x", 200.0)  # mm
     plant.clock.sleep(plant.eta("x") + 0.2)  # buffers fill with frames of the move
     t_settled = twin.now()
     flushed = camera.frames_flushed

@@ -1,4 +1,5 @@
-"""The GRBL driver (pyserial) against the GRBL 1.1 emulator on a pty."""
+"""The GRBL driver (pyserial) against the GRBL 1.1 emulator on a pty. Gantry axes in mm
+(scale 1.0: GRBL's wire unit is the joint's)."""
 
 from __future__ import annotations
 
@@ -34,15 +35,15 @@ def twin(plant: MotionPlant):
 
 @pytest.fixture
 def ctl(twin: GrblTwin):
-    c = GrblController(twin.path, {"X": 1000.0, "Y": 1000.0}, timeout=0.5, retries=3)
+    c = GrblController(twin.path, {"X": 1.0, "Y": 1.0}, timeout=0.5, retries=3)
     yield c
     c.close()
 
 
 @pytest.fixture
 def axes(ctl: GrblController) -> tuple[GrblAxis, GrblAxis]:
-    x = GrblAxis(ctl, "X", "x", (-0.45, 0.45), tolerance=1e-4)
-    y = GrblAxis(ctl, "Y", "y", (-0.2, 0.2), tolerance=1e-4)
+    x = GrblAxis(ctl, "X", "x", (-450.0, 450.0), tolerance=0.1)
+    y = GrblAxis(ctl, "Y", "y", (-200.0, 200.0), tolerance=0.1)
     x.home(timeout=10.0)
     return x, y
 
@@ -58,24 +59,24 @@ def test_parse_status_reports() -> None:
 
 def test_startup_alarm_then_home_and_move(ctl: GrblController, plant: MotionPlant) -> None:
     assert ctl.status().state == "Alarm"  # homing enabled: locked until $H
-    x = GrblAxis(ctl, "X", "x", (-0.45, 0.45))
+    x = GrblAxis(ctl, "X", "x", (-450.0, 450.0))
     with pytest.raises(CommandRejected, match="error:9"):
         ctl.command("G0 X1")
     x.home(timeout=10.0)
     assert ctl.status().state == "Idle" and x.status().homed
-    x.move_to(0.3)
+    x.move_to(300.0)
     x.wait_settled(5.0)
-    assert x.position() == pytest.approx(0.3, abs=1e-4)
-    assert plant.position("x") == pytest.approx(0.3, abs=1e-4)
+    assert x.position() == pytest.approx(300.0, abs=0.1)
+    assert plant.position("x") == pytest.approx(300.0, abs=0.1)
     assert "1.1h" in x.info().firmware
 
 
 def test_two_axes_in_one_line(axes: tuple[GrblAxis, GrblAxis], plant: MotionPlant) -> None:
     x, y = axes
-    grbl_move([x, y], [-0.2, 0.15])
+    grbl_move([x, y], [-200.0, 150.0])
     x.wait_settled(5.0)
     y.wait_settled(5.0)
-    assert (plant.position("x"), plant.position("y")) == pytest.approx((-0.2, 0.15), abs=1e-4)
+    assert (plant.position("x"), plant.position("y")) == pytest.approx((-200.0, 150.0), abs=0.1)
 
 
 def test_character_counting_never_overflows(axes: tuple[GrblAxis, GrblAxis],
@@ -92,39 +93,39 @@ def test_character_counting_never_overflows(axes: tuple[GrblAxis, GrblAxis],
 
 def test_jog_and_jog_cancel(axes: tuple[GrblAxis, GrblAxis], ctl: GrblController,
                             plant: MotionPlant) -> None:
-    ctl.jog("X", 0.3, 0.05)
+    ctl.jog("X", 300.0, 50.0)
     time.sleep(0.05)
     assert ctl.status().state == "Jog"
     ctl.jog_cancel()
     time.sleep(0.05)
     st = ctl.status()
-    assert st.state == "Idle" and 0.0 < plant.position("x") < 0.3
+    assert st.state == "Idle" and 0.0 < plant.position("x") < 300.0
     with pytest.raises(CommandRejected, match="error:15"):  # raw jog beyond the travel
-        ctl.jog("X", 5.0, 0.05)
+        ctl.jog("X", 5000.0, 50.0)
     x, _ = axes
     with pytest.raises(SoftLimitError):  # the axis checks its soft limits first
-        x.jog(0.6, 0.05)
-    x.jog(-0.05, 0.1)
+        x.jog(600.0, 50.0)
+    x.jog(-50.0, 100.0)
     x.wait_settled(5.0)
-    assert plant.position("x") == pytest.approx(st.mpos[0] / 1000.0 - 0.05, abs=1e-4)
+    assert plant.position("x") == pytest.approx(st.mpos[0] - 50.0, abs=0.1)
 
 
 def test_feed_hold_resume_and_soft_reset(axes: tuple[GrblAxis, GrblAxis],
                                          ctl: GrblController, plant: MotionPlant) -> None:
     x, _ = axes
-    ctl.move({"X": 0.4}, feed_si=0.05)  # 8 s simulated, 0.4 s wall: room to hold mid-move
-    x.goal = 0.4
+    ctl.move({"X": 400.0}, feed=50.0)  # 8 s simulated, 0.4 s wall: room to hold mid-move
+    x.goal = 400.0
     time.sleep(0.05)
     ctl.feed_hold()
     time.sleep(0.05)
     st = ctl.status()
     assert st.state == "Hold" and st.sub == 0
     held = plant.position("x")
-    assert 0.0 < held < 0.4
+    assert 0.0 < held < 400.0
     ctl.resume()
     x.wait_settled(5.0)
-    assert plant.position("x") == pytest.approx(0.4, abs=1e-4)
-    x.move_to(-0.4)
+    assert plant.position("x") == pytest.approx(400.0, abs=0.1)
+    x.move_to(-400.0)
     time.sleep(0.02)
     x.stop()  # hold then reset: position kept, no alarm
     assert ctl.status().state == "Idle" and ctl.alarm is None
@@ -135,7 +136,7 @@ def test_soft_limit_refused_before_sending(axes: tuple[GrblAxis, GrblAxis],
     x, _ = axes
     before = twin.lines_received
     with pytest.raises(SoftLimitError, match="x"):
-        x.move_to(0.46)
+        x.move_to(460.0)
     assert twin.lines_received == before
 
 
@@ -144,11 +145,11 @@ def test_lost_or_garbled_answers_recover(kind: str, axes: tuple[GrblAxis, GrblAx
                                          twin: GrblTwin, plant: MotionPlant) -> None:
     x, _ = axes
     twin.faults.inject(kind, value=0.7)
-    x.move_to(0.25)  # the ok is lost/garbled/late: resync and re-send (absolute: safe)
+    x.move_to(250.0)  # the ok is lost/garbled/late: resync and re-send (absolute: safe)
     x.wait_settled(5.0)
-    assert plant.position("x") == pytest.approx(0.25, abs=1e-4)
+    assert plant.position("x") == pytest.approx(250.0, abs=0.1)
     twin.faults.inject(kind, count=2, value=0.3)  # a status report lost/garbled
-    assert x.position() == pytest.approx(0.25, abs=1e-4)
+    assert x.position() == pytest.approx(250.0, abs=0.1)
 
 
 def test_dead_controller_is_a_typed_timeout(axes: tuple[GrblAxis, GrblAxis],
@@ -164,13 +165,13 @@ def test_dead_controller_is_a_typed_timeout(axes: tuple[GrblAxis, GrblAxis],
 def test_alarm_and_limit_trip_are_typed(axes: tuple[GrblAxis, GrblAxis], ctl: GrblController,
                                         twin: GrblTwin, plant: MotionPlant) -> None:
     x, _ = axes
-    x.move_to(-0.4)
+    x.move_to(-400.0)
     time.sleep(0.02)
     twin.faults.inject("limit", target="X")
     with pytest.raises(AlarmError) as err:
         x.wait_settled(5.0)
     assert "ALARM:1" in err.value.faults and "hard_limit" in err.value.faults
-    assert -0.45 <= plant.position("x") <= 0.45
+    assert -450.0 <= plant.position("x") <= 450.0
     with pytest.raises(AlarmError):
         x.move_to(0.0)
     x.clear_faults()
@@ -180,9 +181,9 @@ def test_alarm_and_limit_trip_are_typed(axes: tuple[GrblAxis, GrblAxis], ctl: Gr
     with pytest.raises(AlarmError, match="ALARM:3"):
         x.wait_settled(2.0)
     x.clear_faults()
-    x.move_to(0.1)
+    x.move_to(100.0)
     x.wait_settled(5.0)
-    assert plant.position("x") == pytest.approx(0.1, abs=1e-4)
+    assert plant.position("x") == pytest.approx(100.0, abs=0.1)
 
 
 def test_error_codes_are_typed(axes: tuple[GrblAxis, GrblAxis], ctl: GrblController) -> None:
@@ -197,9 +198,9 @@ def test_controller_soft_limits_guard_a_misconfigured_axis(ctl: GrblController,
                                                           plant: MotionPlant) -> None:
     """Driver limits wider than the machine's travel: GRBL's own soft limits (ALARM:2)
     still keep the axis inside."""
-    wide = GrblAxis(ctl, "X", "x", (-2.0, 2.0))
+    wide = GrblAxis(ctl, "X", "x", (-2000.0, 2000.0))
     wide.home(10.0)
     with pytest.raises(AlarmError, match="ALARM:2"):
-        wide.move_to(1.5)
+        wide.move_to(1500.0)
         wide.wait_settled(2.0)
-    assert -0.5 <= plant.position("x") <= 0.5
+    assert -500.0 <= plant.position("x") <= 500.0

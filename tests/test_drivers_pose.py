@@ -24,7 +24,7 @@ from lightslab.drivers import (
 REPO = Path(__file__).resolve().parents[1]
 SIM_RIG = REPO / "configs" / "rigs" / "sim.yaml"
 SCENE = REPO / "configs" / "scenes" / "default.yaml"
-POSE = {"x": 0.12, "y": -0.08, "pan": 0.15, "tilt": -0.1, "turntable": 0.6}
+POSE = {"x": 120.0, "y": -80.0, "pan": 0.15, "tilt": -0.1, "turntable": 0.6}  # mm, rad
 
 
 @pytest.fixture(scope="module")

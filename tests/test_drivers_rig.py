@@ -26,6 +26,7 @@ from lightslab.drivers import (
     ModbusBus,
     ModbusLight,
     RigFileError,
+    joint_unit,
     load_rig_devices,
 )
 from lightslab.simulation.twins import free_tcp_port
@@ -37,20 +38,20 @@ LAB_RIG = REPO / "configs" / "rigs" / "example-lab.yaml"
 GOOD = """\
 devices:
   joints:
-    x: {backend: grbl, port: /dev/ttyACM0, axis: X, scale: 1000, limits: [-0.4, 0.4],
-        travel: [-0.5, 0.5]}
-    y: {backend: grbl, port: /dev/ttyACM0, axis: Y, scale: 1000, limits: [-0.2, 0.2]}
-    pan: {backend: dynamixel, port: /dev/ttyUSB0, id: 1, zero: 2048, scale: 651.9,
-          limits: [-1.2, 1.2]}
-    tilt: {backend: dynamixel, port: /dev/ttyUSB0, id: 2, zero: 2048, scale: 651.9,
-           limits: [-0.9, 0.9]}
+    x: {backend: grbl, port: /dev/ttyACM0, axis: X, scale_per_mm: 1, limits_mm: [-400, 400],
+        travel_mm: [-500, 500]}
+    y: {backend: grbl, port: /dev/ttyACM0, axis: Y, scale_per_mm: 1, limits_mm: [-200, 200]}
+    pan: {backend: dynamixel, port: /dev/ttyUSB0, id: 1, zero_counts: 2048, scale_per_rad: 651.9,
+          limits_rad: [-1.2, 1.2]}
+    tilt: {backend: dynamixel, port: /dev/ttyUSB0, id: 2, zero_counts: 2048, scale_per_deg: 11.4,
+           limits_deg: [-50, 50], velocity_deg_s: 90}
     turntable:
       backend: modbus
       port: tcp://10.0.0.5:502
       id: 1
-      scale: 5729.58
-      limits: [-6.0, 6.0]
-      travel: [-7.0, 7.0]
+      scale_per_rad: 5729.58
+      limits_rad: [-6.0, 6.0]
+      travel_rad: [-7.0, 7.0]
       registers: {target: 0, command: 2, status: 3, actual: 4}
 """
 
@@ -78,21 +79,63 @@ def test_good_rig_loads(tmp_path: Path) -> None:
     rig = load_rig_devices(_write(tmp_path, GOOD))
     assert rig.joints["turntable"].registers == {"target": 0, "command": 2, "status": 3,
                                                  "actual": 4}
+    # Each joint in its unit: x and y in mm, degrees converted to rad.
+    x, tilt = rig.joints["x"], rig.joints["tilt"]
+    assert x.limits == (-400.0, 400.0) and x.travel == (-500.0, 500.0) and x.scale == 1.0
+    assert tilt.limits == pytest.approx((-math.radians(50), math.radians(50)))
+    assert tilt.velocity == pytest.approx(math.radians(90))
+    assert tilt.scale == pytest.approx(11.4 * 180 / math.pi) and tilt.zero == 2048
+    assert [joint_unit(n) for n in ("x", "y", "pan", "tilt", "turntable")] == \
+        ["mm", "mm", "rad", "rad", "rad"]
+
+
+@pytest.mark.parametrize(("edit", "needle", "message"), [
+    # the keys from before units were named: each at its key, with the new name
+    (("scale_per_mm: 1, limits_mm: [-400, 400]", "scale_per_mm: 1, limits: [-0.4, 0.4]"),
+     "    x:", "old key (keys name their unit now): did you mean limits_mm for limits (x and "
+     "y in mm now, not m)?"),
+    (("zero_counts: 2048, scale_per_rad", "zero: 2048, scale_per_rad"), "    pan:",
+     "old key (keys name their unit now): did you mean zero_counts for zero?"),
+    (("scale_per_rad: 5729.58", "scale: 5729.58"), "scale: 5729.58",
+     "did you mean scale_per_rad or scale_per_deg for scale?"),
+    # a key in another kind's unit
+    (("limits_rad: [-6.0, 6.0]", "limits_mm: [-6.0, 6.0]"), "limits_mm: [-6.0, 6.0]",
+     "joint turntable is rotary (rad or deg): did you mean 'limits_rad' or 'limits_deg'?"),
+    (("travel_mm: [-500, 500]", "travel_deg: [-500, 500]"), "travel_deg",
+     "joint x is linear (mm): did you mean 'travel_mm'?"),
+    # one unit per quantity; limits and scale required
+    (("limits_deg: [-50, 50]", "limits_deg: [-50, 50], limits_rad: [-0.8, 0.8]"), "limits_rad: [-0.8",
+     "give one of limits_rad and limits_deg"),
+    (("scale_per_mm: 1, limits_mm: [-200, 200]", "limits_mm: [-200, 200]"), "    y:",
+     "needs scale_per_mm"),
+])
+def test_unit_keys_name_file_line_and_replacement(tmp_path: Path, edit: tuple[str, str],
+                                                  needle: str, message: str) -> None:
+    text = GOOD.replace(*edit)
+    assert text != GOOD
+    path = _write(tmp_path, text)
+    with pytest.raises(RigFileError) as err:
+        load_rig_devices(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}:{_line_of(text, needle)}:"), msg
+    assert message in msg, msg
 
 
 @pytest.mark.parametrize(("edit", "needle", "message"), [
     (("backend: dynamixel, port: /dev/ttyUSB0, id: 2",
-      "backend: herkulex, port: /dev/ttyUSB0, id: 2"), "tilt:", "unknown backend 'herkulex'"),
+      "backend: herkulex, port: /dev/ttyUSB0, id: 2"), "tilt:", "got 'herkulex'"),
     (("port: /dev/ttyUSB0, id: 2", "port: /dev/ttyUSB0, id: 1"), "tilt:", "overlaps joint pan"),
     (("axis: Y", "axis: X"), "    y:", "overlaps joint x"),
     (("{target: 0, command: 2, status: 3, actual: 4}", "{target: 0, command: 2, status: 3}"),
      "registers:", "missing register(s) actual"),
     (("{target: 0, command: 2, status: 3, actual: 4}", "{target: 0, command: 1, status: 3, "
       "actual: 4}"), "registers:", "overlaps target"),
-    (("limits: [-6.0, 6.0]", "limits: [-6.0, 7.5]"), "limits: [-6.0, 7.5]",
+    (("limits_rad: [-6.0, 6.0]", "limits_rad: [-6.0, 7.5]"), "limits_rad: [-6.0, 7.5]",
      "outside the travel"),
-    (("limits: [-1.2, 1.2]", "limits: [-1.2, 3.5]"), "limits: [-1.2, 3.5]",
+    (("limits_rad: [-1.2, 1.2]", "limits_rad: [-1.2, 3.5]"), "limits_rad: [-1.2, 3.5]",
      "outside the travel"),
+    (("limits_mm: [-400, 400]", "limits_mm: [-400, 600]"), "    x:",
+     "limits [-400.0, 600.0] mm are outside the travel [-500.0, 500.0] mm"),
 ])
 def test_bad_rig_files_name_file_and_line(tmp_path: Path, edit: tuple[str, str], needle: str,
                                           message: str) -> None:
@@ -110,7 +153,7 @@ def test_unmapped_joint_and_missing_section(tmp_path: Path) -> None:
     text = "\n".join(line for line in GOOD.splitlines()[:-8])  # drop turntable
     with pytest.raises(RigFileError, match="turntable not mapped"):
         load_rig_devices(_write(tmp_path, text))
-    with pytest.raises(RigFileError, match=r"rig.yaml:1: no top-level 'devices:'"):
+    with pytest.raises(RigFileError, match=r"rig.yaml:1:1: devices: no top-level 'devices:'"):
         load_rig_devices(_write(tmp_path, "gantry: {}\n"))
 
 

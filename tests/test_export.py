@@ -41,11 +41,10 @@ from lightslab.daemon._export import (
     export_scan,
     resolve_scan,
 )
-from lightslab.lightfield import LightFieldStore
+from lightslab.lightfield import F64, LightFieldStore
 
 REPO = Path(__file__).resolve().parents[1]
 RIG = REPO / "configs" / "rigs" / "sim.yaml"
-F64 = NDArray[np.float64]
 
 #: marker colour (R, G, B on/off) -> centre in the object (turntable) frame, mm. Placed so
 #: that every marker is at least ~29 px from every other in every view of RECIPE.

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from lightslab.lightfield import LightField, LightSlab, Quad
-from lightslab.lightfield._store import open_lightfield
+from lightslab.lightfield import LightField, LightSlab, Quad, open_lightfield
 from lightslab.lightfield.formats import (
     FormatError,
     load_lightfield,

@@ -17,6 +17,7 @@ from lightslab.lightfield import (
 )
 from lightslab.lightfield.formats import load_lightfield
 from lightslab.viewer import (
+    MODES,
     RenderError,
     render_camera,
     render_camera_full,
@@ -167,7 +168,8 @@ def test_background_and_no_nan_when_camera_sees_nothing() -> None:
 def test_bad_render_arguments() -> None:
     slab = slab_pair(4, 16)
     lf = LightField([slab], [np.zeros((*slab.shape, 3), np.uint8)])
-    with pytest.raises(RenderError, match="mode"):
+    assert list(MODES) == ["nearest", "uv", "uvst", "depth"]  # depth: tests/test_depth.py
+    with pytest.raises(RenderError, match="mode 'cubic'; choose one of nearest, uv, uvst, depth"):
         render_uv_view(lf, 0, 0, 0, "cubic")
     with pytest.raises(RenderError, match="outside"):
         render_uv_view(lf, 7, 0)

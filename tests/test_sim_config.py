@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from lightslab.cli import app
-from lightslab.lightfield import PinholeCamera, look_at
+from lightslab.lightfield import PinholeCamera, RigFileError, look_at
 from lightslab.simulation import (
     JOINT_NAMES,
     ConfigError,
@@ -35,30 +35,48 @@ def test_shipped_configs_load() -> None:
     assert recipe.turntable_deg == [0.0, 90.0, 180.0, 270.0]
 
 
-def test_rig_file_ignores_devices_section(tmp_path: Path) -> None:
+def test_rig_file_is_one_schema(tmp_path: Path) -> None:
+    """The simulator reads every section of the rig file: a bad ``devices:`` section or a
+    misspelt top-level key is refused at its line, exactly as the drivers refuse it."""
     p = tmp_path / "rig.yaml"
-    p.write_text("gantry:\n  standoff_mm: 600\ndevices:\n  gantry: {port: /dev/ttyUSB0}\n")
+    p.write_text("gantry:\n  standoff_mm: 600\n")
     assert load_rig(p).gantry.standoff_mm == 600.0
+    p.write_text("gantry:\n  standoff_mm: 600\ndevices:\n  gantry: {port: /dev/ttyUSB0}\n")
+    with pytest.raises(RigFileError, match=rf"^{p}:3:1: devices.joints: Field required; "
+                       rf"{p}:4:3: devices.gantry: unknown key"):
+        load_rig(p)
+    p.write_text("gantyr:\n  standoff_mm: 600\n")
+    with pytest.raises(RigFileError, match=rf"^{p}:1:1: gantyr: unknown key \(did you mean "
+                       r"'gantry'\?\)$"):
+        load_rig(p)
 
 
 def test_errors_name_file_and_line(tmp_path: Path) -> None:
     p = tmp_path / "scene.yaml"
     p.write_text("name: s\nobjects:\n  - kind: box\n    size_mm: [1, 2, 3]\n  - kind: sphere\n"
                  "    colour: [1, 0, 0]\n")
-    with pytest.raises(ConfigError, match=rf"{p}:6: objects.1.colour"):
+    with pytest.raises(ConfigError, match=rf"{p}:6:5: objects.1.colour: unknown key"):
         load_scene(p)
     p.write_text("name: s\neffects:\n  - name: noise\n    read_sigma_dn: -1\n")
-    with pytest.raises(ConfigError, match=rf"{p}:4: effects.0.read_sigma_dn"):
+    with pytest.raises(ConfigError,
+                       match=rf"{p}:4:20: effects.0.read_sigma_dn: Input should be greater"):
         load_scene(p)
     p.write_text("name: s\neffects:\n  - name: nosie\n")
-    with pytest.raises(ConfigError, match=rf"{p}:3: unknown effect 'nosie'"):
+    with pytest.raises(ConfigError, match=rf"{p}:3:11: effects.0.name: unknown effect 'nosie'"):
         load_scene(p)
     p.write_text("name: s\nobjects: [\n")
-    with pytest.raises(ConfigError, match=rf"{p}:\d+: not valid YAML"):
+    with pytest.raises(ConfigError, match=rf"^{p}:3:1: YAML syntax error: [^\n]+$"):
+        load_scene(p)
+    p.write_text("name: s\nobjects:\n  - kind: box\n    size_mm: [10, -20, 10]\n")
+    with pytest.raises(ConfigError, match=rf"^{p}:4:14: objects.0.size_mm: sizes must be "
+                       "positive"):
+        load_scene(p)
+    p.write_text("name: s\nname: t\n")
+    with pytest.raises(ConfigError, match=rf"^{p}:2:1: name: key given twice$"):
         load_scene(p)
     r = tmp_path / "rig.yaml"
     r.write_text("gantry:\n  x_travel_mm: [500, -500]\n")
-    with pytest.raises(ConfigError, match=rf"{r}:2: gantry.x_travel_mm"):
+    with pytest.raises(RigFileError, match=rf"{r}:2:16: gantry.x_travel_mm: range must be"):
         load_rig(r)
 
 
@@ -71,9 +89,12 @@ def test_mjcf_joints_limits_actuators_and_units() -> None:
         assert j >= 0 and a >= 0 and m.jnt_limited[j]
         np.testing.assert_allclose(m.actuator_ctrlrange[a], m.jnt_range[j])
     lim = sim.joint_limits()
-    assert lim["x"] == pytest.approx((-0.5, 0.5)) and lim["y"] == pytest.approx((-0.25, 0.25))
-    with pytest.raises(ValueError, match=r"joint x: 0\.6 m is outside"):
-        sim.set_joint_targets({"x": 0.6})
+    # Public joints in mm (x, y) and rad; MuJoCo keeps metres inside.
+    assert lim["x"] == pytest.approx((-500.0, 500.0)) and lim["y"] == pytest.approx((-250, 250))
+    assert m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "x")] == \
+        pytest.approx((-0.5, 0.5))
+    with pytest.raises(ValueError, match=r"joint x: 600 mm is outside"):
+        sim.set_joint_targets({"x": 600.0})
     with pytest.raises(ValueError, match="unknown joint"):
         sim.set_joint_targets({"z": 0.0})
     # Lights ride the turntable (the hub of fig. 10).
@@ -84,10 +105,10 @@ def test_mjcf_joints_limits_actuators_and_units() -> None:
 
 def test_kinematic_motion_profile() -> None:
     sim = SimRig(REPO / "configs" / "scenes" / "default.yaml", max_frame_px=256)
-    sim.set_joint_targets({"x": 0.1, "pan": 1.0})
+    sim.set_joint_targets({"x": 100.0, "pan": 1.0})
     sim.step(0.25)  # 200 mm/s, 90 deg/s
     q = sim.joint_positions()
-    assert q["x"] == pytest.approx(0.05) and q["pan"] == pytest.approx(np.radians(22.5))
+    assert q["x"] == pytest.approx(50.0) and q["pan"] == pytest.approx(np.radians(22.5))
     assert sim.is_moving()
     t = sim.settle()
     assert not sim.is_moving() and t == pytest.approx(1.0 / np.radians(90) - 0.25, abs=0.015)

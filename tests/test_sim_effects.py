@@ -101,9 +101,9 @@ def test_no_effects_runs_no_effect_code_and_no_dynamics(monkeypatch: pytest.Monk
     img = sim.render()
     assert img.shape == (H, W, 3) and int(img[H // 2, W // 2, 0]) == 128
     assert sim.render(cam_at()).mean() == pytest.approx(128, abs=0.5)
-    sim.set_joint_targets({"x": 0.01, "pan": 0.05})
+    sim.set_joint_targets({"x": 10.0, "pan": 0.05})
     sim.step(0.5)
-    assert sim.joint_positions()["x"] == pytest.approx(0.01)
+    assert sim.joint_positions()["x"] == pytest.approx(10.0)
     sim.close()
 
 
@@ -130,7 +130,7 @@ def test_only_the_listed_effect_runs(name: str, monkeypatch: pytest.MonkeyPatch)
     sim = SimRig(flat_scene(0.5, [effect]), RigConfig(camera=CameraIntrinsics(width=W, height=H)),
                  max_frame_px=256)
     sim.render()
-    sim.set_joint_targets({"x": 0.01})
+    sim.set_joint_targets({"x": 10.0})
     sim.step(0.05)
     sim.render(cam_at())
     sim.close()
@@ -262,7 +262,7 @@ def test_motion_blur_streaks_over_the_exposure() -> None:
     still = SimRig(marker_scene(np.zeros((1, 3)), 1.0 * 500 / fx, np.array([0.0, -1.0, 0.0])),
                    rig, max_frame_px=256).render()
     sim = SimRig(scene, rig, max_frame_px=256)
-    sim.set_joint_targets({"x": 0.2})  # slews at the rig's 200 mm/s
+    sim.set_joint_targets({"x": 200.0})  # slews at the rig's 200 mm/s
     t0 = sim.time_s
     img = sim.render()
     assert sim.time_s == pytest.approx(t0 + exposure)
@@ -275,11 +275,11 @@ def test_motion_blur_streaks_over_the_exposure() -> None:
     assert vy[0] == pytest.approx(vy0[0], abs=0.1)
 
 
-def settle_time(damping: float, step_m: float = 0.05, tol_m: float = 5e-4) -> float:
+def settle_time(damping: float, step_mm: float = 50.0, tol_mm: float = 0.5) -> float:
     scene = SceneConfig(objects=[], lights=[], effects=[effect(
         name="servo_dynamics", kp_linear=2000.0, damping_linear=damping)])
     sim = SimRig(scene, max_frame_px=256)
-    sim.set_joint_targets({"x": step_m})
+    sim.set_joint_targets({"x": step_mm})
     dt = 0.002
     last_out = 0.0
     xs = []
@@ -287,10 +287,10 @@ def settle_time(damping: float, step_m: float = 0.05, tol_m: float = 5e-4) -> fl
         sim.step(dt)
         x = sim.joint_positions()["x"]
         xs.append(x)
-        if abs(x - step_m) > tol_m:
+        if abs(x - step_mm) > tol_mm:
             last_out = (k + 1) * dt
     sim.close()
-    assert abs(xs[-1] - step_m) < tol_m
+    assert abs(xs[-1] - step_mm) < tol_mm
     return last_out
 
 
@@ -308,7 +308,7 @@ def test_servo_rings_and_camera_vibrates() -> None:
     scene = SceneConfig(objects=[], lights=[], effects=[effect(
         name="servo_dynamics", kp_linear=2000.0, damping_linear=10.0)])
     sim = SimRig(scene, max_frame_px=256)
-    sim.set_joint_targets({"x": 0.05})
+    sim.set_joint_targets({"x": 50.0})
     peak = 0.0
     for _ in range(300):
         sim.step(0.002)
@@ -330,17 +330,17 @@ def test_backlash_stops_axis_width_apart_from_the_two_sides() -> None:
         sim.settle()
         return sim.joint_positions()["x"]
 
-    from_above = approach(0.010, 0.005)
-    from_below = approach(0.000, 0.005)
-    assert from_above - from_below == pytest.approx(0.002, abs=1e-9)
-    assert from_above == pytest.approx(0.006, abs=1e-9)
+    from_above = approach(10.0, 5.0)  # mm
+    from_below = approach(0.0, 5.0)
+    assert from_above - from_below == pytest.approx(2.0, abs=1e-9)
+    assert from_above == pytest.approx(6.0, abs=1e-9)
     sim.close()
     none = SimRig(SceneConfig(objects=[], lights=[]), max_frame_px=256)
-    none.set_joint_targets({"x": 0.01})
+    none.set_joint_targets({"x": 10.0})
     none.settle()
-    none.set_joint_targets({"x": 0.005})
+    none.set_joint_targets({"x": 5.0})
     none.settle()
-    assert none.joint_positions()["x"] == pytest.approx(0.005)
+    assert none.joint_positions()["x"] == pytest.approx(5.0)
     none.close()
 
 

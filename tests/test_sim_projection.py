@@ -84,12 +84,12 @@ def test_marker_projects_within_0p1_px(which: str) -> None:
                         gantry=GantryConfig(cop_offset_mm=(3.0, 20.0, -5.0)))
         # Aim with pan/tilt first, then place markers in front of the resulting camera.
         probe = SimRig(SceneConfig(lights=[], objects=[]), rig, max_frame_px=256)
-        probe.set_joint_positions({"x": 0.2, "y": -0.1, "pan": 0.3, "tilt": 0.15})
+        probe.set_joint_positions({"x": 200.0, "y": -100.0, "pan": 0.3, "tilt": 0.15})
         cam = probe.rig_camera()
         probe.close()
         pts = grid_points(cam, depth, margin_px=5.0)
         sim = SimRig(marker_scene(pts, radius, cam.T_world_cam[:3, 2]), rig, max_frame_px=256)
-        sim.set_joint_positions({"x": 0.2, "y": -0.1, "pan": 0.3, "tilt": 0.15})
+        sim.set_joint_positions({"x": 200.0, "y": -100.0, "pan": 0.3, "tilt": 0.15})
         img = sim.render("rig_cam")
     want = project(cam, pts)
     got = match(centroids(img, len(pts)), want)
@@ -105,7 +105,7 @@ def test_rig_pose_convention() -> None:
     T = sim.camera_pose("mm")
     np.testing.assert_allclose(T[:3, :3], [[1, 0, 0], [0, 0, 1], [0, -1, 0]], atol=1e-12)
     np.testing.assert_allclose(T[:3, 3], [0, -500, 0], atol=1e-9)
-    sim.set_joint_positions({"x": 0.25, "y": 0.1})
+    sim.set_joint_positions({"x": 250.0, "y": 100.0})  # mm
     pan, tilt = sim.aim_at([0.0, 0.0, 0.0])
     cam = sim.rig_camera()
     np.testing.assert_allclose(project(cam, np.zeros((1, 3)))[0], [cam.cx, cam.cy], atol=1e-6)
@@ -120,7 +120,7 @@ def test_aim_at_honours_a_misaligned_head() -> None:
                                         camera_rotation_deg=(0.5, -0.3, 0.8)))
     sim = SimRig(SceneConfig(lights=[], objects=[]), rig, max_frame_px=256)
     target = np.array([20.0, 5.0, -15.0])
-    for x, y in ((-0.4, 0.2), (0.3, -0.2)):
+    for x, y in ((-400.0, 200.0), (300.0, -200.0)):  # mm
         sim.set_joint_positions({"x": x, "y": y})
         sim.aim_at(target)
         cam = sim.rig_camera()

@@ -11,10 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lightslab.lightfield import LightField, LightSlab, Quad
-from lightslab.lightfield._store import (
+from lightslab.lightfield import (
     MANIFEST_NAME,
+    LightField,
     LightFieldStore,
+    LightSlab,
+    Quad,
     StoreError,
     image_checksum,
     open_lightfield,

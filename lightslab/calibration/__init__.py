@@ -4,10 +4,11 @@ keystone reprojection of captures onto the slab's st plane (paper section 3.2).
 Conventions (every module restates its own): pixel (0, 0) is the centre of the top-left
 pixel; camera frames are OpenCV's (x right, y down, z forward); lengths in mm, joint
 angles in radians in the API (degrees in files); ``T_a_b`` maps frame-b coordinates to
-frame a.
+frame a. ``GantryGeometry.T_ref_cam`` is relative to the home camera: ``ref`` is the camera's
+OpenCV frame at the home pose x = y = pan = tilt = 0.
 """
 
-from ._board import DICTIONARIES, BoardError, BoardSpec, load_board, write_board
+from ._board import DICTIONARIES, BoardError, BoardFile, BoardSpec, load_board, write_board
 from ._detect import (
     MIN_CORNERS,
     BoardDetection,
@@ -57,6 +58,7 @@ from ._keystone import (
 )
 from ._lens import LensError, LensModel, project_masked
 from ._lensplan import plan_lens_poses
+from ._posefile import CapturePose, PoseFile, load_pose_file
 from ._synthetic import (
     T_from_rt,
     calibration_poses,
@@ -75,8 +77,10 @@ __all__ = [
     "POSE_COLUMNS",
     "BoardDetection",
     "BoardError",
+    "BoardFile",
     "BoardSpec",
     "CalibrationError",
+    "CapturePose",
     "DetectionError",
     "GantryCalibrationError",
     "GantryGeometry",
@@ -88,6 +92,7 @@ __all__ = [
     "KeystoneMap",
     "LensError",
     "LensModel",
+    "PoseFile",
     "T_from_rt",
     "aim",
     "board_residuals",
@@ -101,6 +106,7 @@ __all__ = [
     "imager_grid",
     "lensmodel_name",
     "load_board",
+    "load_pose_file",
     "look_at_board",
     "observations_array",
     "plan_gantry_poses",

@@ -26,8 +26,9 @@ import cv2
 import numpy as np
 import yaml
 from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, model_validator
 
-F64 = NDArray[np.float64]
+from lightslab.lightfield import F64, FieldError, LightslabError, load_yaml_model
 
 DICTIONARIES = {
     "DICT_APRILTAG_36h11": cv2.aruco.DICT_APRILTAG_36h11,
@@ -36,8 +37,13 @@ DICTIONARIES = {
 }
 
 
-class BoardError(ValueError):
-    """A board definition that cannot be used; the message names the file."""
+class BoardError(LightslabError, ValueError):
+    """A board definition that cannot be used; the message names the file (and line).
+    ``field`` names the parameter at fault, where one is."""
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 @dataclass(frozen=True)
@@ -56,30 +62,33 @@ class BoardSpec:
     def __post_init__(self) -> None:
         nx, ny = (int(self.squares[0]), int(self.squares[1]))
         if nx < 3 or ny < 3:
-            raise BoardError(f"a board needs at least 3 x 3 squares, got {nx} x {ny}")
+            raise BoardError(f"a board needs at least 3 x 3 squares, got {nx} x {ny}", "squares")
         if not (self.square_mm > 0 and 0 < self.marker_mm < self.square_mm):
             raise BoardError(
                 f"need 0 < marker_mm < square_mm, got marker {self.marker_mm}, "
-                f"square {self.square_mm}"
+                f"square {self.square_mm}", "marker_mm"
             )
         if self.dictionary not in DICTIONARIES:
             raise BoardError(
-                f"unknown dictionary {self.dictionary!r}; one of {sorted(DICTIONARIES)}"
+                f"unknown dictionary {self.dictionary!r}; one of {sorted(DICTIONARIES)}",
+                "dictionary",
             )
         sq_px = self.square_mm * self.px_per_mm
         if abs(sq_px - round(sq_px)) > 1e-6 or round(sq_px) < 8:
             raise BoardError(
                 f"square_mm * px_per_mm = {sq_px:g} must be a whole number of pixels (>= 8) so "
-                "squares land on pixel edges"
+                "squares land on pixel edges", "square_mm"
             )
         m_px = self.margin_mm * self.px_per_mm
         if abs(m_px - round(m_px)) > 1e-6:
-            raise BoardError(f"margin_mm * px_per_mm = {m_px:g} must be a whole number of pixels")
+            raise BoardError(f"margin_mm * px_per_mm = {m_px:g} must be a whole number of pixels",
+                             "margin_mm")
         n_markers = (nx * ny) // 2
         dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[self.dictionary])
         if n_markers > dictionary.bytesList.shape[0]:
             raise BoardError(
-                f"{nx} x {ny} squares need {n_markers} markers; {self.dictionary} has fewer"
+                f"{nx} x {ny} squares need {n_markers} markers; {self.dictionary} has fewer",
+                "squares",
             )
         object.__setattr__(self, "squares", (nx, ny))
         board = cv2.aruco.CharucoBoard(
@@ -199,42 +208,50 @@ def write_board(spec: BoardSpec, out: str | Path) -> tuple[Path, Path]:
     return p, yml
 
 
+class BoardFile(BaseModel):
+    """``board.yaml`` as written by :func:`write_board` (and ``lightslab board``): the
+    :class:`BoardSpec` parameters plus values derived from them (``origin_px``,
+    ``corners``, ``image_size_px``), which must match, and the printed ``image``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    dictionary: str
+    squares: tuple[int, int]
+    square_mm: float
+    marker_mm: float
+    px_per_mm: float = 10.0
+    margin_mm: float = 15.0
+    legacy_pattern: bool = False
+    origin_px: tuple[float, float] | None = None
+    corners: tuple[int, int] | None = None
+    image_size_px: tuple[int, int] | None = None
+    image: str | None = None
+
+    def spec(self) -> BoardSpec:
+        return BoardSpec(squares=self.squares, square_mm=self.square_mm,
+                         marker_mm=self.marker_mm, px_per_mm=self.px_per_mm,
+                         margin_mm=self.margin_mm, dictionary=self.dictionary,
+                         legacy_pattern=self.legacy_pattern)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> BoardFile:
+        try:
+            spec = self.spec()
+        except BoardError as exc:
+            raise FieldError(((exc.field,) if exc.field else (), str(exc))) from None
+        derived: dict[str, tuple[float, ...]] = {
+            "origin_px": spec.origin_px, "image_size_px": spec.image_size_px,
+            "corners": (spec.squares[0] - 1, spec.squares[1] - 1)}
+        for key, expected in derived.items():
+            got = getattr(self, key)
+            if got is not None and not np.allclose(got, expected):
+                raise FieldError(((key,), f"{list(got)} does not match the board's other "
+                                  f"parameters (expected {list(expected)})"))
+        return self
+
+
 def load_board(path: str | Path) -> BoardSpec:
-    """Read ``board.yaml``; every problem names the file and the key."""
+    """Read ``board.yaml``; every problem names ``file:line:column`` and the key."""
     p = Path(path)
     if not p.is_file():
         raise BoardError(f"{p}: no such board file")
-    try:
-        d = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark is not None else ""
-        raise BoardError(f"{p}{line}: not valid YAML ({exc})") from exc
-    if not isinstance(d, dict):
-        raise BoardError(f"{p}: expected a mapping of board parameters")
-    missing = [k for k in ("dictionary", "squares", "square_mm", "marker_mm") if k not in d]
-    if missing:
-        raise BoardError(f"{p}: missing keys {missing}")
-    try:
-        squares = tuple(int(v) for v in d["squares"])
-        if len(squares) != 2:
-            raise BoardError("squares must be [nx, ny]")
-        spec = BoardSpec(
-            squares=(squares[0], squares[1]),
-            square_mm=float(d["square_mm"]),
-            marker_mm=float(d["marker_mm"]),
-            px_per_mm=float(d.get("px_per_mm", 10.0)),
-            margin_mm=float(d.get("margin_mm", 15.0)),
-            dictionary=str(d["dictionary"]),
-            legacy_pattern=bool(d.get("legacy_pattern", False)),
-        )
-    except (TypeError, ValueError) as exc:
-        raise BoardError(f"{p}: {exc}") from exc
-    if "origin_px" in d:
-        o = np.asarray(d["origin_px"], dtype=np.float64)
-        if o.shape != (2,) or not np.allclose(o, spec.origin_px):
-            raise BoardError(
-                f"{p}: origin_px {d['origin_px']} does not match margin_mm/px_per_mm "
-                f"(expected {list(spec.origin_px)})"
-            )
-    return spec
+    return load_yaml_model(p, BoardFile, error=BoardError).spec()

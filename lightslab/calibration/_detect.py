@@ -24,16 +24,16 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from ._board import BoardSpec
+from lightslab.lightfield import F64, LightslabError
 
-F64 = NDArray[np.float64]
+from ._board import BoardSpec
 
 #: Fewest corners for an observation to be worth keeping (a homography needs 4; mrcal
 #: wants a few more to constrain the board pose).
 MIN_CORNERS = 8
 
 
-class DetectionError(ValueError):
+class DetectionError(LightslabError, ValueError):
     """No usable board in an image; the message names the image and says why."""
 
 

@@ -35,13 +35,13 @@ from typing import Any
 import cv2
 import numpy as np
 import yaml
-from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
-from ._board import BoardSpec
-from ._lens import LensModel
+from lightslab.lightfield import F64, LightslabError, load_yaml_model
 
-F64 = NDArray[np.float64]
+from ._board import BoardSpec
+from ._gantryfile import GantryFile
+from ._lens import LensModel
 
 #: Column order of a pose array: commanded joint values.
 POSE_COLUMNS = ("x_mm", "y_mm", "pan_rad", "tilt_rad", "turntable_rad")
@@ -69,7 +69,7 @@ ADVICE = {
 AIM_TOLERANCE = 1e-6
 
 
-class GantryCalibrationError(ValueError):
+class GantryCalibrationError(LightslabError, ValueError):
     """A pose set that cannot calibrate the gantry; the message says what to add."""
 
 
@@ -138,7 +138,9 @@ class GantryGeometry:
 
     # -- kinematics -----------------------------------------------------------------------
     def T_ref_cam(self, poses: F64) -> F64:
-        """(N, 4, 4) camera poses in the reference frame for (N, 5) ``poses``."""
+        """(N, 4, 4) camera poses relative to the home camera (the reference frame: the
+        camera's OpenCV frame at x = y = pan = tilt = 0, mm) for (N, 5) ``poses`` of
+        ``x_mm, y_mm, pan_rad, tilt_rad, turntable_rad``."""
         P = np.atleast_2d(np.asarray(poses, dtype=np.float64))
         T = rot_line(self.pan_dir, self.pan_point_mm, P[:, 2]) @ rot_line(
             self.tilt_dir, self.tilt_point_mm, P[:, 3]
@@ -228,27 +230,26 @@ class GantryGeometry:
 
     @classmethod
     def load(cls, path: str | Path) -> GantryGeometry:
+        """Read ``gantry.yaml`` (:mod:`._gantryfile`); problems name ``file:line:column``."""
         p = Path(path)
         if not p.is_file():
             raise GantryCalibrationError(f"{p}: no such gantry file")
-        try:
-            d = yaml.safe_load(p.read_text())
-            return cls(
-                x_axis=np.array(d["x_axis_per_mm"]),
-                y_axis=np.array(d["y_axis_per_mm"]),
-                pan_dir=np.array(d["pan_axis"]["direction"]),
-                pan_point_mm=np.array(d["pan_axis"]["point_mm"]),
-                tilt_dir=np.array(d["tilt_axis"]["direction"]),
-                tilt_point_mm=np.array(d["tilt_axis"]["point_mm"]),
-                turntable_dir=np.array(d["turntable_axis"]["direction"]),
-                turntable_point_mm=np.array(d["turntable_axis"]["point_mm"]),
-                T_ref_board0=np.array(d.get("T_ref_board0", np.eye(4).tolist())),
-                sigma=dict(d.get("sigma", {})),
-                rms_px=float(d.get("rms_px", float("nan"))),
-                n_captures=int(d.get("n_captures", 0)),
-            )
-        except (KeyError, TypeError, ValueError, yaml.YAMLError) as exc:
-            raise GantryCalibrationError(f"{p}: not a gantry.yaml ({exc})") from exc
+        f = load_yaml_model(p, GantryFile, error=GantryCalibrationError)
+        return cls(
+            x_axis=np.array(f.x_axis_per_mm),
+            y_axis=np.array(f.y_axis_per_mm),
+            pan_dir=np.array(f.pan_axis.direction),
+            pan_point_mm=np.array(f.pan_axis.point_mm),
+            tilt_dir=np.array(f.tilt_axis.direction),
+            tilt_point_mm=np.array(f.tilt_axis.point_mm),
+            turntable_dir=np.array(f.turntable_axis.direction),
+            turntable_point_mm=np.array(f.turntable_axis.point_mm),
+            T_ref_board0=np.array(f.T_ref_board0) if f.T_ref_board0 is not None else np.eye(4),
+            sigma=dict(f.sigma),
+            rms_px=f.rms_px,
+            n_captures=f.n_captures,
+            notes=list(f.notes),
+        )
 
     @classmethod
     def nominal(cls, nominal: GantryNominal | None = None) -> GantryGeometry:

@@ -22,13 +22,12 @@ from typing import Any
 import cv2
 import mrcal
 import numpy as np
-from numpy.typing import NDArray
+
+from lightslab.lightfield import F64, LightslabError
 
 from ._board import BoardSpec
 from ._detect import BoardDetection
 from ._lens import LensModel
-
-F64 = NDArray[np.float64]
 
 MODELS = {
     "opencv8": "LENSMODEL_OPENCV8",
@@ -43,7 +42,7 @@ MIN_TILT_DEG = 10.0
 MIN_OBSERVATIONS = 4
 
 
-class CalibrationError(ValueError):
+class CalibrationError(LightslabError, ValueError):
     """A calibration that cannot be done or trusted; the message says what to add."""
 
 

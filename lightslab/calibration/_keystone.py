@@ -41,11 +41,10 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from lightslab.lightfield import LightSlab
+from lightslab.lightfield import F64, LightSlab, LightslabError
 
 from ._lens import LensModel
 
-F64 = NDArray[np.float64]
 Filter = Literal["nearest", "bilinear", "bicubic", "lanczos4", "area"]
 FILTERS: tuple[Filter, ...] = ("nearest", "bilinear", "bicubic", "lanczos4", "area")
 
@@ -74,7 +73,7 @@ DEFAULT_EXACT: dict[str, bool] = {
 AREA_MAX_FACTOR = 8
 
 
-class KeystoneError(ValueError):
+class KeystoneError(LightslabError, ValueError):
     """The capture cannot be reprojected (camera sees none of the st plane, bad shapes)."""
 
 

@@ -19,10 +19,10 @@ import mrcal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-F64 = NDArray[np.float64]
+from lightslab.lightfield import F64, LightslabError
 
 
-class LensError(ValueError):
+class LensError(LightslabError, ValueError):
     """A lens description that cannot be used; the message names the file."""
 
 

@@ -18,14 +18,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.optimize import least_squares
+
+from lightslab.lightfield import F64
 
 from ._board import BoardSpec
 from ._gantry import GantryCalibrationError, GantryNominal, nominal_with_board
 from ._lens import LensModel
-
-F64 = NDArray[np.float64]
 
 
 def plan_lens_poses(

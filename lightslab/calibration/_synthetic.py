@@ -17,10 +17,10 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from lightslab.lightfield import F64
+
 from ._board import BoardSpec
 from ._lens import LensModel
-
-F64 = NDArray[np.float64]
 
 
 @lru_cache(maxsize=4)

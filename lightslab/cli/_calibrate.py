@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 from typing import Annotated
 
@@ -11,12 +13,20 @@ import yaml
 from rich.console import Console
 from rich.table import Table
 
+from lightslab.lightfield import YamlError
+
 from ._errors import user_errors
+from ._usage import check_output, staged_output
 
 console = Console()
 
 calibrate_app = typer.Typer(
-    help="Calibrate the camera lens (mrcal) and the gantry geometry.", no_args_is_help=True
+    help="""Calibrate the camera lens (mrcal) and the gantry geometry.
+
+    Example:
+    lightslab calibrate plan --board board.yaml --lens
+    """,
+    no_args_is_help=True,
 )
 
 
@@ -33,10 +43,16 @@ def board(
     px_per_mm: Annotated[float, typer.Option(help="raster resolution, pixels per mm")] = 10.0,
     margin_mm: Annotated[float, typer.Option(help="white margin around the board, mm")] = 15.0,
 ) -> None:
-    """Write a printable ChArUco board (AprilTag 36h11 markers) at true scale + board.yaml."""
+    """Write a printable ChArUco board (AprilTag 36h11 markers) at true scale, and
+    board.yaml next to it.
+
+    Example:
+    lightslab board --out board.png --squares 14 10 --square-mm 20
+    """
     from lightslab.calibration import BoardSpec, write_board
 
     with user_errors():
+        check_output(out, suffixes=(".png", ".pdf"))
         spec = BoardSpec(
             squares=squares,
             square_mm=square_mm,
@@ -44,7 +60,16 @@ def board(
             px_per_mm=px_per_mm,
             margin_mm=margin_mm,
         )
-        image, yml = write_board(spec, out)
+        # written into a hidden folder, then moved beside OUT: an interrupted run leaves
+        # no board without its board.yaml
+        with staged_output(out.parent / f".{out.stem}-board") as tmp:
+            parts = write_board(spec, tmp / out.name)
+            written = [tmp / out.with_suffix(".png").name, *parts]
+            for f in dict.fromkeys(written):
+                if f.exists():
+                    os.replace(f, out.parent / f.name)
+            shutil.rmtree(tmp, ignore_errors=True)
+        image, yml = out, out.parent / "board.yaml"
         w, h = spec.size_mm
         console.print(
             f"wrote [bold]{image}[/] ({w:g} x {h:g} mm board, "
@@ -64,15 +89,20 @@ def intrinsics(
         float, typer.Option(help="st-plane distance for the uncertainty, mm")
     ] = 500.0,
     plot: Annotated[
-        Path | None, typer.Option(help="residual/uncertainty plot (default OUT.png)")
+        Path | None, typer.Option(help="residuals plot (default OUT.png)")
     ] = None,
     corners: Annotated[
         Path | None, typer.Option(help="also write corners.vnl for mrcal tools")
     ] = None,
     cross_validate: Annotated[bool, typer.Option(help="odd/even split projection diff")] = True,
 ) -> None:
-    """Calibrate the lens with mrcal from board images; writes a .cameramodel and a plot."""
+    """Calibrate the lens with mrcal from board images; writes a .cameramodel and a plot.
+
+    Example:
+    lightslab calibrate intrinsics shots/*.png --board board.yaml
+    """
     from lightslab.calibration import (
+        DetectionError,
         calibrate_intrinsics,
         detect_images,
         load_board,
@@ -81,20 +111,27 @@ def intrinsics(
     )
 
     with user_errors():
+        plot_path = plot if plot is not None else out.with_suffix(".png")
+        for path, flag in ((out, "--out"), (plot_path, "--plot"), (corners, "--corners")):
+            if path is not None:
+                check_output(path, flag)
         spec = load_board(board)
         dets, errors = detect_images(images, spec)
         for e in errors:
             console.print(f"[yellow]skipped:[/] {e}", soft_wrap=True)
         if corners is not None:
-            write_corners_vnl(corners, dets, failed=[e.split(":")[0] for e in errors])
+            with staged_output(corners) as tmp:
+                write_corners_vnl(tmp, dets, failed=[e.split(":")[0] for e in errors])
         if not dets:
-            raise ValueError(f"no usable board in any of the {len(images)} images (see above)")
+            raise DetectionError(f"no usable board in any of the {len(images)} images (see "
+                                 "above)")
         res = calibrate_intrinsics(
             dets, spec, model, distance_mm=distance_mm, cross_validate=cross_validate
         )
-        res.save(out)
-        plot_path = plot if plot is not None else out.with_suffix(".png")
-        plot_intrinsics(res, plot_path)
+        with staged_output(out) as tmp:
+            res.save(tmp)
+        with staged_output(plot_path) as tmp:
+            plot_intrinsics(res, tmp)
         s = res.summary()
         t = Table(title=f"{s['lensmodel']} ({len(dets)} images, {len(errors)} skipped)")
         t.add_column("quantity")
@@ -120,24 +157,15 @@ def intrinsics(
 
 
 def _load_captures(path: Path) -> list[dict[str, float | str]]:
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such observation file")
-    try:
-        d = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: not valid YAML ({exc})") from exc
-    caps = d.get("captures") if isinstance(d, dict) else None
-    if not isinstance(caps, list):
-        raise ValueError(f"{path}: expected a 'captures:' list")
-    out = []
-    for i, c in enumerate(caps):
-        missing = [k for k in ("image", "x_mm", "y_mm", "pan_deg", "tilt_deg") if k not in c]
-        if missing:
-            raise ValueError(f"{path}: capture {i} lacks {missing}")
-        c = dict(c)
-        c["image"] = str((path.parent / str(c["image"])).resolve())
-        out.append(c)
-    return out
+    """The captures of an observation file, images made absolute (each must have one)."""
+    from lightslab.calibration import load_pose_file
+
+    f = load_pose_file(path)
+    missing = [i for i, c in enumerate(f.captures) if c.image is None]
+    if missing:
+        raise YamlError(f"{path}: capture {missing[0]} has no image (a pose file from "
+                        "`calibrate plan` lists poses to visit, not observations)")
+    return [c.model_dump() for c in f.captures]
 
 
 @calibrate_app.command("gantry")
@@ -159,6 +187,9 @@ def gantry(
     A calibration recipe (`kind: calibration`, e.g. configs/recipes/calibrate.yaml) run by
     the daemon captures the poses and writes these observation files (and fits the lens
     and the gantry itself); this command refits from them.
+
+    Example:
+    lightslab calibrate gantry obs.yaml --board board.yaml --camera cam.model
     """
     from lightslab.calibration import (
         DetectionError,
@@ -171,28 +202,31 @@ def gantry(
     )
 
     with user_errors():
+        # Every input file is read, and the output checked, before any work starts.
+        check_output(out)
         spec = load_board(board)
+        captures = [c for f in observations for c in _load_captures(f)]
         lens = LensModel.from_cameramodel(camera)
         obs = []
-        for f in observations:
-            for c in _load_captures(f):
-                try:
-                    det = detect_corners(read_image(str(c["image"])), spec, source=str(c["image"]))
-                except DetectionError as exc:
-                    console.print(f"[yellow]skipped:[/] {exc}", soft_wrap=True)
-                    continue
-                pose = np.array(
-                    [
-                        float(c["x_mm"]),
-                        float(c["y_mm"]),
-                        np.deg2rad(float(c["pan_deg"])),
-                        np.deg2rad(float(c["tilt_deg"])),
-                        np.deg2rad(float(c.get("turntable_deg", 0.0))),
-                    ]
-                )
-                obs.append(GantryObservation(pose, det.grid, source=str(c["image"])))
+        for c in captures:
+            try:
+                det = detect_corners(read_image(str(c["image"])), spec, source=str(c["image"]))
+            except DetectionError as exc:
+                console.print(f"[yellow]skipped:[/] {exc}", soft_wrap=True)
+                continue
+            pose = np.array(
+                [
+                    float(c["x_mm"]),
+                    float(c["y_mm"]),
+                    np.deg2rad(float(c["pan_deg"])),
+                    np.deg2rad(float(c["tilt_deg"])),
+                    np.deg2rad(float(c.get("turntable_deg", 0.0))),
+                ]
+            )
+            obs.append(GantryObservation(pose, det.grid, source=str(c["image"])))
         geom = solve_gantry(obs, spec, lens)
-        geom.save(out)
+        with staged_output(out) as tmp:
+            geom.save(tmp)
         t = Table(title=f"gantry geometry ({geom.n_captures} captures, rms {geom.rms_px:.3f} px)")
         t.add_column("quantity")
         t.add_column("value", justify="right")
@@ -228,7 +262,11 @@ def plan(
 ) -> None:
     """Propose a well-conditioned calibration pose set for a rig's travel: a gantry set
     (needs the fitted lens, --camera) or, with --lens, a lens set (the board in every part
-    of the imager, planned from a pinhole guess). Run it with a calibration recipe."""
+    of the imager, planned from a pinhole guess). Run it with a calibration recipe.
+
+    Example:
+    lightslab calibrate plan --board board.yaml --lens --out lens-poses.yaml
+    """
     from lightslab.calibration import (
         GantryNominal,
         LensModel,
@@ -238,6 +276,7 @@ def plan(
     )
 
     with user_errors():
+        check_output(out)
         spec = load_board(board)
         nominal = GantryNominal(turntable_point_mm=(0.0, 0.0, board_distance_mm))
         predicted: dict[str, float] = {}
@@ -254,8 +293,9 @@ def plan(
                                     y_travel_mm=y_travel_mm, n_poses=n_poses, nominal=nominal)
         else:
             if camera is None:
-                raise ValueError("a gantry set needs the fitted lens: give --camera "
-                                 "CAM.cameramodel (or --lens to plan the lens set first)")
+                raise typer.BadParameter("a gantry set needs the fitted lens: give --camera "
+                                         "CAM.cameramodel (or --lens to plan the lens set "
+                                         "first)", param_hint="--camera")
             p = plan_gantry_poses(spec, LensModel.from_cameramodel(camera),
                                   x_travel_mm=x_travel_mm, y_travel_mm=y_travel_mm,
                                   n_poses=n_poses, nominal=nominal)
@@ -275,7 +315,8 @@ def plan(
         doc: dict[str, object] = {"kind": prefix, "captures": caps}
         if predicted:
             doc["predicted_sigma"] = predicted
-        out.write_text(yaml.safe_dump(doc, sort_keys=False))
+        with staged_output(out) as tmp:
+            tmp.write_text(yaml.safe_dump(doc, sort_keys=False))
         msg = f"wrote {len(caps)} {prefix} poses to [bold]{out}[/]"
         if predicted:
             msg += (f"; predicted σ pan point {predicted['pan_point_mm']:.3f} mm, tilt point "

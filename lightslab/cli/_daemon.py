@@ -30,8 +30,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from lightslab.daemon import DaemonError, DaemonState, ScanRecord, Status
+from lightslab.lightfield import LightslabError
 
 from ._errors import err_console, user_errors
+from ._usage import CliUsageError, check_output, graceful_interrupt, staged_output
 
 DEFAULT_URL = "http://127.0.0.1:8740"
 TIMEOUT_S = 5.0
@@ -52,13 +54,14 @@ def default_state_dir() -> Path:
 
 UrlOpt = Annotated[str, typer.Option("--url", envvar="LIGHTSLAB_URL", help="The daemon's address.")]
 StateDirOpt = Annotated[Path | None, typer.Option(
-    "--state-dir", envvar="LIGHTSLAB_STATE_DIR", show_default="~/.local/state/lightslab",
-    help="The daemon's state directory (journal, token).")]
+    "--state-dir", envvar="LIGHTSLAB_STATE_DIR", show_default=False,
+    help="The daemon's state directory (journal, token); default: lightslab in "
+    "$XDG_STATE_HOME, i.e. ~/.local/state.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 
 
 # -- client --------------------------------------------------------------------------------
-class ClientError(Exception):
+class ClientError(LightslabError):
     """One line for the operator; ``unreachable`` when no daemon answered at all."""
 
     def __init__(self, message: str, unreachable: bool = False) -> None:
@@ -66,7 +69,7 @@ class ClientError(Exception):
         self.unreachable = unreachable
 
 
-class NoEventStreamError(Exception):
+class NoEventStreamError(LightslabError):
     """The daemon has no ``/events`` stream: poll ``/status`` instead."""
 
 
@@ -334,13 +337,21 @@ def daemon_cmd(
     """Run the acquisition daemon (the REST API on --host:--port).
 
     Opens and homes RIG, resumes interrupted scans (unless --no-resume), serves until
-    Ctrl-C or SIGTERM, then closes the rig (a running scan is left interrupted)."""
+    Ctrl-C or SIGTERM, then closes the rig (a running scan is left interrupted).
+
+    Example:
+    lightslab daemon --rig configs/rigs/sim.yaml --time-scale 20
+    """
     from lightslab.daemon import DaemonService, ensure_token, run_server
 
     def on_sigterm(*_: object) -> None:  # while starting and closing; run_server has its own
         raise KeyboardInterrupt  # the same clean stop as Ctrl-C
 
-    with _errors():
+    with _errors(), graceful_interrupt():  # Ctrl-C closes the rig in its own time
+        if not 0 <= port <= 65535:
+            raise CliUsageError(f"--port {port}: must be 0..65535")
+        if not time_scale > 0:
+            raise CliUsageError(f"--time-scale must be > 0, got {time_scale:g}")
         directory = state_dir or default_state_dir()
         token = ensure_token(directory)  # a bad token file or a busy port fail before homing
         try:
@@ -382,7 +393,11 @@ def scan_cmd(
     """Start a scan of RECIPE on the daemon, or plan it with --dry-run.
 
     The last line printed ends with the scan id. --dry-run prints the plan here: counts,
-    first and last steps, the soft-limit check and the estimated duration."""
+    first and last steps, the soft-limit check and the estimated duration.
+
+    Example:
+    lightslab scan configs/recipes/demo.yaml --out scans/demo.lf
+    """
     with _errors():
         if dry_run:
             from lightslab.daemon import DEFAULT_SIM_RIG, dry_run_report
@@ -391,7 +406,8 @@ def scan_cmd(
                 typer.echo(line)
             return
         if rig is not None:
-            raise ValueError("--rig goes with --dry-run; the daemon scans with its own rig")
+            raise typer.BadParameter("goes with --dry-run; the daemon scans with its own rig",
+                                     param_hint="--rig")
         if not recipe.is_file():
             raise FileNotFoundError(f"{recipe}: no such recipe file")
         # Absolute paths: the daemon does not share this shell's working directory.
@@ -410,7 +426,11 @@ def status_cmd(
     url: UrlOpt = DEFAULT_URL,
     state_dir: StateDirOpt = None,
 ) -> None:
-    """The daemon's state, scan progress, ETA, last error and device health."""
+    """The daemon's state, scan progress, ETA, last error and device health.
+
+    Example:
+    lightslab status --watch
+    """
     with _errors():
         client = DaemonClient(url, state_dir)
         if watch:
@@ -444,7 +464,7 @@ def _control_cmd(name: str) -> Callable[..., None]:
     def command(url: UrlOpt = DEFAULT_URL, state_dir: StateDirOpt = None) -> None:
         _control(f"/{name}", None, url, state_dir)
 
-    command.__doc__ = CONTROLS[name]
+    command.__doc__ = f"{CONTROLS[name]}\n\nExample:\nlightslab {name}\n"
     return command
 
 
@@ -454,13 +474,21 @@ def resume_cmd(
     url: UrlOpt = DEFAULT_URL,
     state_dir: StateDirOpt = None,
 ) -> None:
-    """Resume the paused scan, or an interrupted one (after a crash, power cut or reset)."""
+    """Resume the paused scan, or an interrupted one (after a crash, power cut or reset).
+
+    Example:
+    lightslab resume
+    """
     _control("/resume", {"scan_id": scan_id} if scan_id else None, url, state_dir)
 
 
 def scans_cmd(json_out: JsonOpt = False, url: UrlOpt = DEFAULT_URL,
               state_dir: StateDirOpt = None) -> None:
-    """The scan history, oldest first."""
+    """The scan history, oldest first.
+
+    Example:
+    lightslab scans --json
+    """
     with _errors():
         data = DaemonClient(url, state_dir).request("GET", "/scans")
         records: list[ScanRecord] = [_parse(ScanRecord, r, "/scans")
@@ -482,7 +510,11 @@ def scans_cmd(json_out: JsonOpt = False, url: UrlOpt = DEFAULT_URL,
 def recipe_schema_cmd(
     out: Annotated[Path | None, typer.Option(help="Write it here instead of stdout.")] = None,
 ) -> None:
-    """The scan recipe's JSON Schema (for editors and validators)."""
+    """The scan recipe's JSON Schema (for editors and validators).
+
+    Example:
+    lightslab recipe schema --out recipe.schema.json
+    """
     from lightslab.daemon import recipe_schema
 
     with _errors():
@@ -490,7 +522,9 @@ def recipe_schema_cmd(
         if out is None:
             typer.echo(text, nl=False)
         else:
-            out.write_text(text)
+            check_output(out)
+            with staged_output(out) as tmp:
+                tmp.write_text(text)
             typer.echo(f"wrote {out}")
 
 
@@ -503,6 +537,10 @@ def register(app: typer.Typer) -> None:
     for name in ("abort", "estop", "reset"):
         app.command(name)(_control_cmd(name))
     app.command("scans")(scans_cmd)
-    recipe_app = typer.Typer(name="recipe", help="Scan recipes.", no_args_is_help=True)
+    recipe_app = typer.Typer(name="recipe", no_args_is_help=True, help="""Scan recipes.
+
+    Example:
+    lightslab recipe schema --out recipe.schema.json
+    """)
     recipe_app.command("schema")(recipe_schema_cmd)
     app.add_typer(recipe_app, name="recipe")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -31,6 +32,7 @@ from lightslab.lightfield.formats import plan_import
 from lightslab.viewer import orbit_cameras, render_camera, render_uv_view, write_image, write_video
 
 from ._errors import user_errors
+from ._usage import CliUsageError, check_output, staged_output
 
 console = Console()
 REPO = Path(__file__).resolve().parents[2]
@@ -46,6 +48,12 @@ def _datasets() -> Path:
 
 def register(app: typer.Typer) -> None:
     app.command("demo")(demo_cmd)
+
+
+def _write(path: Path, writer: Callable[..., None], *args: Any) -> None:
+    """``writer(path, *args)`` through a temporary name (nothing whole-looking on Ctrl-C)."""
+    with staged_output(path) as tmp:
+        writer(tmp, *args)
 
 
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -126,7 +134,8 @@ def _compress_and_view(lf: Any, out: Path, frames: int, written: list[Path]) -> 
 
     t0 = time.perf_counter()
     lfz = out / "sim_scan.lfz"
-    res = compress_lightfield(lf, lfz, CompressionSettings(codebook=1024))
+    with staged_output(lfz) as tmp:
+        res = compress_lightfield(lf, tmp, CompressionSettings(codebook=1024))
     console.print(f"compressed -> {lfz}: {res.ratio:.0f}:1, {res.psnr_db:.1f} dB, "
                   f"{time.perf_counter() - t0:.1f} s")
     source = load_lfz(lfz)
@@ -140,12 +149,12 @@ def _compress_and_view(lf: Any, out: Path, frames: int, written: list[Path]) -> 
     imgs += [render_camera(source, cam, "uvst") for cam in cams[1:]]
     ms = 1e3 * (time.perf_counter() - t0) / (len(cams) - 1) if len(cams) > 1 else 1e3 * first_s
     gif = out / "sim_orbit_from_lfz.gif"
-    write_video(gif, np.stack(imgs), 12.0)
+    _write(gif, write_video, np.stack(imgs), 12.0)
     p = out / "sim_view_from_lfz.png"
-    write_image(p, imgs[0])
+    _write(p, write_image, imgs[0])
     nv, nu = lf.slabs[0].shape[:2]
     q = out / "sim_uv_between_samples_uvst_from_lfz.png"
-    write_image(q, render_uv_view(source, (nv - 1) / 2, (nu - 1) / 2, 0, "uvst"))
+    _write(q, write_image, render_uv_view(source, (nv - 1) / 2, (nu - 1) / 2, 0, "uvst"))
     console.print(f"rendered {frames} orbit frames from the .lfz at {ms:.1f} ms/frame "
                   f"(the first, compiling the renderer if it was not cached: {first_s:.1f} s)")
     written += [lfz, p, q, gif]
@@ -188,36 +197,46 @@ def _lego(out: Path, frames: int, written: list[Path]) -> None:
     for r, c in ((8.0, 8.0), (3.5, 12.25), (12.5, 4.75)):
         for mode in ("nearest", "uv", "uvst"):
             p = out / f"lego_uv_{r:g}_{c:g}_{mode}.png"
-            write_image(p, render_uv_view(lf, r, c, 0, mode))
+            _write(p, write_image, render_uv_view(lf, r, c, 0, mode))
             written.append(p)
     p = out / "lego_refocus_aperture5.png"
-    write_image(p, render_uv_view(lf, 8.0, 8.0, 0, "uvst", disparity=-1.0, aperture=5))
+    _write(p, write_image, render_uv_view(lf, 8.0, 8.0, 0, "uvst", disparity=-1.0, aperture=5))
     written.append(p)
     t0 = time.perf_counter()
     lfz = out / "lego_predictive.lfz"
-    res = compress_lightfield(lf, lfz, CompressionSettings(
-        mode="predictive", tile=(4, 4, 2, 2), codebook=256, ref_spacing=8, ref_quality=95,
-        entropy="ppmd"))
+    with staged_output(lfz) as tmp:
+        res = compress_lightfield(lf, tmp, CompressionSettings(
+            mode="predictive", tile=(4, 4, 2, 2), codebook=256, ref_spacing=8, ref_quality=95,
+            entropy="ppmd"))
     console.print(f"compressed Lego (predictive) -> {lfz}: {res.ratio:.0f}:1, "
                   f"{res.psnr_db:.1f} dB, {time.perf_counter() - t0:.1f} s")
     p = out / "lego_uv_3.5_12.25_uvst_from_predictive_lfz.png"
-    write_image(p, render_uv_view(load_lfz(lfz), 3.5, 12.25, 0, "uvst"))
+    _write(p, write_image, render_uv_view(load_lfz(lfz), 3.5, 12.25, 0, "uvst"))
     cams = orbit_cameras(lf, frames, 256)
     gif = out / "lego_orbit.gif"
-    write_video(gif, np.stack([render_camera(lf, cam, "uvst") for cam in cams]), 12.0)
+    _write(gif, write_video, np.stack([render_camera(lf, cam, "uvst") for cam in cams]), 12.0)
     written += [store, lfz, p, gif]
 
 
 def demo_cmd(
-    out: Annotated[Path, typer.Option("--out", "-o", help="output folder")] = Path("out/demo"),
-    frames: Annotated[int, typer.Option("--frames", min=1, help="orbit frames")] = 24,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("out/demo"),
+    frames: Annotated[int, typer.Option("--frames", min=1, help="Orbit frames.")] = 24,
     time_scale: Annotated[float, typer.Option(
-        "--time-scale", help="simulated-time speed-up of the sim rig's twins")] = 20.0,
+        "--time-scale", help="Simulated-time speed-up of the sim rig's twins.")] = 20.0,
 ) -> None:
     """The main job: a daemon scans configs/recipes/demo.yaml on the simulated rig
     (through the drivers and the twins), the scan is checked against the ideal slab,
-    compressed, and rendered from the .lfz; then Lego Knights when the datasets are found."""
+    compressed, and rendered from the .lfz; then Lego Knights when the datasets are found.
+
+    Every file is written under a temporary name and renamed when complete.
+
+    Example:
+    lightslab demo --out out/demo --frames 36
+    """
     with user_errors():
+        check_output(out, folder=True)
+        if not time_scale > 0:
+            raise CliUsageError(f"--time-scale must be > 0, got {time_scale:g}")
         out = out.resolve()
         out.mkdir(parents=True, exist_ok=True)
         written: list[Path] = []

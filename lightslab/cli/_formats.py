@@ -7,6 +7,7 @@ reprojected slabs, ``nerfstudio`` and ``colmap`` the raw captures with their gan
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from enum import StrEnum
@@ -17,9 +18,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lightslab.daemon import ExportError, export_scan, resolve_scan
-from lightslab.lightfield import LightSlab
-from lightslab.lightfield._store import MANIFEST_NAME, LightFieldStore, open_lightfield
+from lightslab.daemon import export_scan, resolve_scan
+from lightslab.lightfield import MANIFEST_NAME, LightFieldStore, LightSlab, open_lightfield
 from lightslab.lightfield.formats import (
     FormatError,
     plan_import,
@@ -29,6 +29,7 @@ from lightslab.lightfield.formats import (
 
 from ._daemon import StateDirOpt, default_state_dir
 from ._errors import user_errors
+from ._usage import CliUsageError, check_input, check_output, staged_output
 
 
 class SourceFormat(StrEnum):
@@ -76,7 +77,8 @@ def info_dict(path: Path, verify: bool = False) -> dict[str, Any]:
     Keys: ``slabs`` (each :meth:`LightSlab.to_dict`), ``n_slabs``, ``n_images``,
     ``n_samples``, ``sample_bytes`` (uncompressed RGB), ``missing_images``,
     ``background_rgb``, ``metadata``, ``path``, ``kind`` (``store``/``lightpack``/
-    ``stanford``); for a store also ``format_version``, ``disk_bytes`` and, with
+    ``stanford``); for a store also ``format_version``, ``disk_bytes``, ``depth_slabs``
+    (slabs with a depth channel), ``mipmap_levels`` (0: none) and, with
     ``verify``, ``verified``.
     """
     out: dict[str, Any] = {}
@@ -86,6 +88,9 @@ def info_dict(path: Path, verify: bool = False) -> dict[str, Any]:
         missing = len(store.missing_images())
         out.update(kind="store", format_version=store.format_version)
         out["disk_bytes"] = store.disk_bytes()
+        out["depth_slabs"] = [k for k in range(len(slabs)) if store.has_depth(k)]
+        levels = store.mipmap_levels()
+        out["mipmap_levels"] = len(levels) if levels is not None else 0
         if verify:
             store.to_lightfield(verify=True, allow_missing=True)
             out["verified"] = True
@@ -131,12 +136,21 @@ def _print_summary(console: Console, title: str, info: dict[str, Any]) -> None:
     )
     if info.get("missing_images"):
         console.print(f"[yellow]{info['missing_images']} images not written yet[/]")
-    source = info["metadata"].get("source", {}) if isinstance(info["metadata"], dict) else {}
-    if source:
+    meta = info["metadata"]
+    source = meta.get("source") if isinstance(meta, dict) else None
+    if isinstance(source, dict):  # an import: {format, path, ...}
         console.print(f"source: {source.get('format', '?')} {source.get('path', '')}")
         if source.get("alpha_dropped_slabs"):
             console.print(f"alpha channel dropped for slabs {source['alpha_dropped_slabs']}")
+    elif source:  # a simulated or decompressed store names its source in words
+        console.print(f"source: {source}")
     console.print(f"background: {tuple(info['background_rgb'])}")
+    if "depth_slabs" in info:  # a store: the optional channels
+        depth = info["depth_slabs"]
+        console.print("depth: " + (f"slabs {depth}" if depth else
+                                   "none (`lightslab depth` computes it)")
+                      + f"; mipmap: {info['mipmap_levels'] or 'none'}"
+                      + (" levels" if info["mipmap_levels"] else ""))
     if info.get("verified"):
         console.print("[green]every image's checksum verified[/]")
 
@@ -150,7 +164,7 @@ def register(app: typer.Typer) -> None:
         ],
         src: Annotated[
             Path,
-            typer.Argument(help="Stanford archive folder, or a lightpack .lid file."),
+            typer.Argument(metavar="SRC", help="Stanford archive folder, or a lightpack .lid file."),
         ],
         out: Annotated[Path, typer.Option("--out", "-o", help="Light field store to create.")],
         overwrite: Annotated[
@@ -158,8 +172,14 @@ def register(app: typer.Typer) -> None:
         ] = False,
         progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
     ) -> None:
-        """Import a Stanford archive folder or a lightpack .lid into a light field store."""
+        """Import a Stanford archive folder or a lightpack .lid into a light field store.
+
+        Example:
+        lightslab import stanford lego-knights-17x17 --out lego.lf
+        """
         with user_errors():
+            check_input(src, "Stanford folder" if fmt is SourceFormat.stanford else ".lid file")
+            check_output(out, overwrite=overwrite, folder=True)
             plan = plan_import(fmt.value, src)
             plan.to_store(out, overwrite=overwrite, progress=progress)
             _print_summary(Console(), f"imported {src} -> {out}", info_dict(out))
@@ -178,6 +198,7 @@ def register(app: typer.Typer) -> None:
             typer.Option(
                 "--format",
                 "-f",
+                metavar="FORMAT",
                 help="stanford or lightpack (the slabs), nerfstudio or colmap (the raw captures "
                 "with their gantry poses; object frame, metres).",
             ),
@@ -207,12 +228,21 @@ def register(app: typer.Typer) -> None:
         state_dir: StateDirOpt = None,
     ) -> None:
         """Export a store or a scan: its slabs (Stanford folder, lightpack .lid) or its raw
-        captures with poses (nerfstudio transforms.json, COLMAP text model)."""
+        captures with poses (nerfstudio transforms.json, COLMAP text model).
+
+        A new --out folder is written under a temporary name and renamed when complete.
+
+        Example:
+        lightslab export scan.lf --format stanford --slab 0 --out scan_stanford
+        """
         with user_errors():
+            check_output(out, overwrite=True, folder=True)
+            if jpeg_quality < 1 or jpeg_quality > 100:
+                raise CliUsageError(f"--jpeg-quality must lie in 1..100, got {jpeg_quality}")
             lf = resolve_scan(scan, state_dir or default_state_dir())
             if fmt in (ExportFormat.nerfstudio, ExportFormat.colmap):
                 if image_format is not None or slab is not None:
-                    raise ExportError(
+                    raise CliUsageError(
                         f"--image-format and --slab are for stanford and lightpack; {fmt.value} "
                         "exports the raw PNG captures"
                     )
@@ -221,27 +251,38 @@ def register(app: typer.Typer) -> None:
                 typer.echo(result.summary())
                 return
             field = open_lightfield(lf, verify=True)
+            n_slabs = len(field.slabs)
+            if fmt is ExportFormat.stanford and slab is None and n_slabs != 1:
+                raise CliUsageError(f"--format stanford holds one slab and {scan} has "
+                                    f"{n_slabs}: add --slab K (0..{n_slabs - 1})")
+            if slab is not None and not 0 <= slab < n_slabs:
+                raise CliUsageError(f"--slab {slab}: {scan} has {n_slabs} slab(s), "
+                                    f"0..{n_slabs - 1}")
+            # a new folder is staged; into an existing one (--overwrite) files are replaced
+            target = contextlib.nullcontext(out) if out.exists() else staged_output(out)
             if fmt is ExportFormat.stanford:
-                files = write_stanford(
-                    field,
-                    out,
-                    image_format=(image_format or ImageFormat.png).value,
-                    slab=slab,
-                    overwrite=overwrite,
-                    jpeg_quality=jpeg_quality,
-                    progress=progress,
-                )
+                with target as dest:
+                    files = write_stanford(
+                        field,
+                        dest,
+                        image_format=(image_format or ImageFormat.png).value,
+                        slab=slab,
+                        overwrite=overwrite,
+                        jpeg_quality=jpeg_quality,
+                        progress=progress,
+                    )
                 typer.echo(f"wrote {len(files)} images to {out}")
             else:
                 if slab is not None:
-                    raise FormatError("--slab is for stanford; a .lid holds every slab")
-                lid = write_lightpack(
-                    field,
-                    out,
-                    image_format=(image_format or ImageFormat.tif).value,
-                    overwrite=overwrite,
-                    progress=progress,
-                )
+                    raise CliUsageError("--slab is for stanford; a .lid holds every slab")
+                with target as dest:
+                    lid = out / write_lightpack(
+                        field,
+                        dest,
+                        image_format=(image_format or ImageFormat.tif).value,
+                        overwrite=overwrite,
+                        progress=progress,
+                    ).relative_to(dest)
                 n = sum(s.shape[0] * s.shape[1] for s in field.slabs)
                 typer.echo(f"wrote {lid} and {n} images")
 
@@ -255,7 +296,11 @@ def register(app: typer.Typer) -> None:
             bool, typer.Option("--verify", help="Also check every image's checksum (store).")
         ] = False,
     ) -> None:
-        """Summarise a light field: slabs, sample counts, sizes, provenance."""
+        """Summarise a light field: slabs, sample counts, sizes, provenance.
+
+        Example:
+        lightslab info scan.lf --verify
+        """
         with user_errors():
             info = info_dict(lf, verify=verify)
             if as_json:

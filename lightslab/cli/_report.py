@@ -23,6 +23,9 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from ._errors import user_errors
+from ._usage import CliUsageError, check_output, staged_output
+
 console = Console()
 
 
@@ -41,6 +44,7 @@ STEPS: tuple[Step, ...] = (
     Step("report_scan", ["--quick"], []),
     Step("report_compression", ["--quick"], []),
     Step("drivers", ["--n", "50"], []),
+    Step("depth", ["--quick", "--sim"], ["--sim"]),
     # headless Chromium on SwiftShader takes over ten minutes on two loaded cores even with
     # --quick: the full run only (under --quick an earlier run's viewer.json is collated)
     Step("viewer", None, []),
@@ -105,16 +109,28 @@ def register(app: typer.Typer) -> None:
 
 
 def report_cmd(
-    out: Annotated[Path, typer.Option("--out", "-o", help="folder for the JSON, report.md, report.html")],
-    quick: Annotated[bool, typer.Option("--quick", help="reduced sweeps: a few minutes in all")] = False,
-    only: Annotated[str, typer.Option("--only", help="comma list of benchmarks to run (default: all)")] = "",
-    timeout: Annotated[
-        float, typer.Option("--timeout", help="seconds per benchmark before it is stopped")
-    ] = 3600.0,
+    out: Annotated[Path, typer.Option(
+        "--out", "-o", help="Folder for the JSON, report.md and report.html.")],
+    quick: Annotated[bool, typer.Option(
+        "--quick", help="Reduced sweeps: a few minutes in all.")] = False,
+    only: Annotated[str, typer.Option(
+        "--only", metavar="NAME,...", help="Benchmarks to run, comma-separated (default: all).")
+    ] = "",
+    timeout: Annotated[float, typer.Option(
+        "--timeout", help="Seconds per benchmark before it is stopped.")] = 3600.0,
 ) -> None:
     """Run the benchmarks on this machine and write what accuracy costs in time: a table
-    and a plot per knob with its Pareto front (report.md, report.html). Exits 1 when a
-    benchmark failed (the report, listing it, is written all the same)."""
+    and a plot per knob with its Pareto front (report.md, report.html).
+
+    Exits 1 when a benchmark failed (the report, listing it, is written all the same).
+
+    Example:
+    lightslab report --quick --only render,sim --out report
+    """
+    with user_errors():
+        check_output(out, "--out", folder=True)
+        if not timeout > 0:
+            raise CliUsageError(f"--timeout must be > 0 s, got {timeout:g}")
     bench = find_benchmarks()
     if bench is None:
         console.print("[red]lightslab report runs from a source checkout: no benchmarks/ "
@@ -155,7 +171,8 @@ def report_cmd(
             "command": f"lightslab report --out {shown}" + (" --quick" if quick else "")
             + (f" --only {only}" if only else ""),
             "steps": results}
-    (out / "report_runs.json").write_text(json.dumps(runs, indent=1))
+    with staged_output(out / "report_runs.json") as tmp:
+        tmp.write_text(json.dumps(runs, indent=1))
     p = subprocess.run([sys.executable, str(bench / "report.py"), "--dir", str(out)],
                        cwd=bench.parent, env=env, capture_output=True, text=True, check=False)
     if p.returncode != 0:

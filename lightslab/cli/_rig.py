@@ -31,6 +31,7 @@ from lightslab.daemon import (
 )
 
 from ._errors import user_errors
+from ._usage import CliUsageError, check_input, check_output, graceful_interrupt, staged_output
 
 
 # -- commands --------------------------------------------------------------------------------
@@ -39,7 +40,8 @@ def _parse_ports(values: list[str] | None) -> dict[str, str]:
     for item in values or []:
         key, sep, value = item.partition("=")
         if not sep or not key or not value:
-            raise ValueError(f"--port wants NAME=PATH (e.g. twin:grbl=/dev/pts/4), got {item!r}")
+            raise CliUsageError(
+                f"--port wants NAME=PATH (e.g. twin:grbl=/dev/pts/4), got {item!r}")
         out[key] = value
     return out
 
@@ -47,23 +49,30 @@ def _parse_ports(values: list[str] | None) -> dict[str, str]:
 def _fmt_pos(value: float | None, unit: str) -> str:
     if value is None:
         return "-"
-    return f"{value * 1000:.3f} mm" if unit == "m" else f"{math.degrees(value):.3f} deg"
+    return f"{value:.3f} mm" if unit == "mm" else f"{math.degrees(value):.3f} deg"
 
 
 def rig_check(
-    rig: Annotated[Path, typer.Argument(help="Rig file (configs/rigs/*.yaml).")],
+    rig: Annotated[Path, typer.Argument(metavar="RIG", help="Rig file (configs/rigs/*.yaml).")],
     port: Annotated[list[str] | None, typer.Option(
-        "--port", help="Substitute a port: NAME=PATH, e.g. twin:grbl=/dev/pts/4.")] = None,
-    json_out: Annotated[Path | None, typer.Option("--json", help="Also write the report.")
-                        ] = None,
+        "--port", metavar="NAME=PATH",
+        help="Substitute a port (repeatable), e.g. twin:grbl=/dev/pts/4.")] = None,
+    json_out: Annotated[Path | None, typer.Option(
+        "--json", metavar="PATH", help="Also write the report as JSON.")] = None,
     time_scale: Annotated[float, typer.Option(help="Twins' simulated-time speed-up.")] = 1.0,
     scene: Annotated[Path | None, typer.Option(
         "--scene", help="Twins move the MuJoCo rig of this scene (else a kinematic plant); "
         "the camera twin renders it.")] = None,
 ) -> None:
     """Connect to every device of RIG and report identity, position, faults and
-    round-trip latency. Never moves anything. ``twin:NAME`` ports start the simulated
-    devices in-process (unless --port points them elsewhere)."""
+    round-trip latency. Never moves anything.
+
+    ``twin:NAME`` ports start the simulated devices in-process (unless --port points them
+    elsewhere). Exits 1 when a device is not healthy.
+
+    Example:
+    lightslab rig check configs/rigs/sim.yaml --json rig_report.json
+    """
     from rich.console import Console
     from rich.table import Table
 
@@ -71,11 +80,18 @@ def rig_check(
 
     with user_errors():
         overrides = _parse_ports(port)
+        if not time_scale > 0:
+            raise CliUsageError(f"--time-scale must be > 0, got {time_scale:g}")
+        check_input(rig, "rig file")
+        if scene is not None:
+            check_input(scene, "scene file", "--scene")
+        if json_out is not None:
+            check_output(json_out, "--json", suffixes=(".json",))
         try:
             rig_obj, twins = open_rig_with_twins(rig, time_scale, scene, ports=overrides,
                                                  lenient=True)
         except DeviceError as exc:
-            raise OSError(f"{rig}: {exc}") from exc
+            raise CliUsageError(f"{rig}: {exc}") from exc
         try:
             reports = rig_obj.check()
         finally:
@@ -97,10 +113,11 @@ def rig_check(
                           style=style)
         Console().print(table)
         if json_out is not None:
-            json_out.write_text(json.dumps([{**r.__dict__, "faults": list(r.faults)}
-                                            for r in reports], indent=2, default=str))
-        if not all(r.ok for r in reports):
-            raise typer.Exit(1)
+            with staged_output(json_out) as tmp:
+                tmp.write_text(json.dumps([{**r.__dict__, "faults": list(r.faults)}
+                                           for r in reports], indent=2, default=str))
+    if not all(r.ok for r in reports):
+        raise typer.Exit(1)
 
 
 def _tcp_bridge(path: str, host: str, port: int, stop: threading.Event) -> socket.socket:
@@ -139,6 +156,25 @@ def _tcp_bridge(path: str, host: str, port: int, stop: threading.Event) -> socke
     return server
 
 
+def parse_tcp(tcp: str) -> tuple[str, int]:
+    """``HOST:PORT`` with PORT in 0..65535 (0: any free port)."""
+    host, _, p = tcp.rpartition(":")
+    if not host or not p.isdigit():
+        raise CliUsageError(f"--tcp wants HOST:PORT, got {tcp!r}")
+    if not 0 <= int(p) <= 65535:
+        raise CliUsageError(f"--tcp {tcp}: the port must lie in 0..65535")
+    return host.strip("[]"), int(p)
+
+
+def probe_listen(host: str, port: int) -> None:
+    """Refuse an address that cannot be listened on (in use, not local, bad name)."""
+    try:
+        socket.create_server((host, port)).close()
+    except OSError as exc:
+        why = os.strerror(exc.errno).lower() if exc.errno else str(exc)
+        raise CliUsageError(f"--tcp {host}:{port}: cannot listen there ({why})") from None
+
+
 def serve_twin(kind: str, rig: Path | None, tcp: str | None, rtu: bool, time_scale: float,
                stop: threading.Event, announce: Callable[[str], None],
                scene: Path | None = None) -> None:
@@ -147,13 +183,17 @@ def serve_twin(kind: str, rig: Path | None, tcp: str | None, rtu: bool, time_sca
     from lightslab.simulation import twins as tw
 
     if kind not in TWIN_KINDS:
-        raise ValueError(f"twin kind must be one of {', '.join(TWIN_KINDS)}, got {kind!r}")
+        raise CliUsageError(f"twin kind must be one of {', '.join(TWIN_KINDS)}, got {kind!r}")
+    if not time_scale > 0:
+        raise CliUsageError(f"--time-scale must be > 0, got {time_scale:g}")
+    if rig is not None:
+        check_input(rig, "rig file", "--rig")
+    if scene is not None:
+        check_input(scene, "scene file", "--scene")
     address: tuple[str, int] | None = None
     if tcp is not None:
-        host, _, p = tcp.rpartition(":")
-        if not host or not p.isdigit():
-            raise ValueError(f"--tcp wants HOST:PORT, got {tcp!r}")
-        address = (host, int(p))
+        address = parse_tcp(tcp)
+        probe_listen(*address)  # the same words for every twin, before any twin starts
     devices = load_rig_devices(rig or DEFAULT_SIM_RIG)
     plant, sim_rig = make_plant(devices, time_scale, scene, rig if scene else None)
     if rig is None and kind != "modbus":
@@ -166,7 +206,7 @@ def serve_twin(kind: str, rig: Path | None, tcp: str | None, rtu: bool, time_sca
     server = None
     try:
         if not twins.twins:
-            raise ValueError(f"{rig}: no twin: port uses backend {kind!r}")
+            raise CliUsageError(f"{rig}: no twin: port uses backend {kind!r}")
         twin = next(iter(twins.twins.values()))
         if address is not None and kind != "modbus":
             server = _tcp_bridge(twin.path, address[0], address[1], stop)
@@ -183,31 +223,39 @@ def serve_twin(kind: str, rig: Path | None, tcp: str | None, rtu: bool, time_sca
 
 
 def sim_twin(
-    kind: Annotated[str, typer.Argument(help="dynamixel, modbus or grbl.")],
+    kind: Annotated[str, typer.Argument(metavar="KIND", help="dynamixel, modbus or grbl.")],
     rig: Annotated[Path | None, typer.Option(
         "--rig", help="Rig file whose twin: devices to serve (default: the built-in map, "
         "which is configs/rigs/sim.yaml's).")] = None,
     tcp: Annotated[str | None, typer.Option(
-        "--tcp", help="Serve on HOST:PORT over TCP (Modbus TCP; a raw byte stream for "
-        "dynamixel/grbl).")] = None,
+        "--tcp", metavar="HOST:PORT", help="Serve on HOST:PORT over TCP (Modbus TCP; a raw "
+        "byte stream for dynamixel and grbl).")] = None,
     rtu: Annotated[bool, typer.Option("--rtu", help="Modbus: RTU on a pty, not TCP.")] = False,
     time_scale: Annotated[float, typer.Option(help="Simulated-time speed-up.")] = 1.0,
     scene: Annotated[Path | None, typer.Option(
         "--scene", help="Move the MuJoCo rig of this scene (else a kinematic plant).")] = None,
 ) -> None:
     """Start one twin alone. Prints its pty path or address on the first line of stdout,
-    then serves until interrupted (Ctrl-C or SIGTERM)."""
+    then serves until interrupted (Ctrl-C or SIGTERM).
+
+    Example:
+    lightslab sim twin grbl --tcp 127.0.0.1:5020 --time-scale 10
+    """
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with user_errors(), contextlib.suppress(KeyboardInterrupt):
-        serve_twin(kind, rig, tcp, rtu, time_scale, stop, lambda s: print(s, flush=True))
+    with user_errors(), graceful_interrupt(), contextlib.suppress(KeyboardInterrupt):
+        serve_twin(kind, rig, tcp, rtu, time_scale, stop, lambda s: print(s, flush=True), scene)
+
+
+rig_app = typer.Typer(name="rig", no_args_is_help=True, help="""The rig's devices (the rig
+file's devices: section).
+
+Example:
+lightslab rig check configs/rigs/sim.yaml
+""")
+rig_app.command("check")(rig_check)
 
 
 def register(app: typer.Typer) -> None:
-    rig_app = typer.Typer(name="rig", help="The rig's devices (rig file devices: section).",
-                          no_args_is_help=True)
-    rig_app.command("check")(rig_check)
+    """The ``rig`` group; ``sim twin`` (defined here) is added by ``_sim``'s group."""
     app.add_typer(rig_app, name="rig")
-    from ._sim import sim_app  # the simulation's `sim` group gets the `twin` command
-
-    sim_app.command("twin")(sim_twin)

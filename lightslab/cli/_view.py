@@ -16,6 +16,7 @@ from lightslab.lightfield.formats import load_lightfield
 from lightslab.viewer import SourceData, StoreData, ViewerData, ViewerDataError, viewer_app
 
 from ._errors import user_errors
+from ._usage import CliUsageError
 
 console = Console(stderr=True)
 DEFAULT_PORT = 8770
@@ -55,26 +56,33 @@ def _bind(host: str, port: int) -> socket.socket:
         sock.bind((host, port))
     except OSError as exc:
         sock.close()
-        raise OSError(f"cannot listen on {host}:{port} ({exc.strerror}); pick another --port") from None
+        why = (exc.strerror or str(exc)).lower()
+        raise CliUsageError(f"--port {port}: cannot listen on {host}:{port} ({why}); "
+                            "pick another --port") from None
     sock.listen(128)
     return sock
 
 
 def view_cmd(
-    lf_path: Annotated[
-        Path, typer.Argument(metavar="LF", help="light field: .lfz, store folder, .lid or Stanford folder")
-    ],
-    port: Annotated[int, typer.Option("--port", help="TCP port (0: any free port)")] = DEFAULT_PORT,
-    host: Annotated[str, typer.Option("--host", help="address to listen on")] = "127.0.0.1",
+    lf_path: Annotated[Path, typer.Argument(
+        metavar="LF", help="Light field: a .lfz file, a store folder, a .lid or a Stanford folder.")],
+    port: Annotated[int, typer.Option("--port", help="TCP port (0: any free port).")] = DEFAULT_PORT,
+    host: Annotated[str, typer.Option("--host", help="Address to listen on.")] = "127.0.0.1",
 ) -> None:
-    """Serve the browser viewer (WebGL2) for one light field and print its URL."""
+    """Serve the browser viewer (WebGL2) for one light field and print its URL.
+
+    Serves until Ctrl-C.
+
+    Example:
+    lightslab view scan.lfz --port 8770
+    """
     with user_errors():
+        if not 0 <= port <= 65535:
+            raise CliUsageError(f"--port {port}: must be 0..65535")
         try:
             data = viewer_data_for(lf_path)
         except ViewerDataError as exc:
-            raise ValueError(str(exc)) from exc
-        if not 0 <= port <= 65535:
-            raise ValueError(f"--port {port}: must be 0..65535")
+            raise CliUsageError(str(exc)) from exc
         sock = _bind(host, port)
         port = int(sock.getsockname()[1])
         m = data.manifest()

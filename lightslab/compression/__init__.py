@@ -1,17 +1,19 @@
 """Compression (paper section 4): fixed-rate VQ + entropy coding with O(1) random access.
 
 See :mod:`._settings` for the modes, :mod:`._container` for the ``.lfz`` layout and
-:mod:`lightslab.lightfield._vq` for the random-access decoder the renderer reads.
+:mod:`lightslab.lightfield.sources` for the random-access decoder the renderer reads.
 """
 
 from ._api import (
     CompressResult,
+    RatioError,
     candidate_settings,
     compress_lightfield,
     compress_to_ratio,
     decompress,
     lfz_settings,
     load_lfz,
+    max_ratio,
     mse,
     psnr,
     psnr_from_mse,
@@ -28,6 +30,7 @@ __all__ = [
     "CompressResult",
     "CompressionSettings",
     "LfzError",
+    "RatioError",
     "candidate_settings",
     "compress_lightfield",
     "compress_to_ratio",
@@ -38,6 +41,7 @@ __all__ = [
     "kmeans",
     "lfz_settings",
     "load_lfz",
+    "max_ratio",
     "mse",
     "nearest",
     "order_codebook",

@@ -7,6 +7,7 @@ every RGB sample value of every slab (Table III), against the samples that were 
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import tempfile
@@ -17,11 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from lightslab.lightfield import LightField
-from lightslab.lightfield._source import unpack_rgb
-from lightslab.lightfield._vq import VQSource
+from lightslab.lightfield import LightField, LightslabError, VQSource, unpack_rgb
 
-from ._container import read_lfz, save_lfz
+from ._container import _PRE, read_lfz, save_lfz
 from ._predict import build_prediction, prediction_stats, residual_field
 from ._settings import CompressionSettings
 from ._vqcodec import (
@@ -134,7 +133,10 @@ def compress_lightfield(
         stats.update(prediction_stats(pred))
     size = save_lfz(source, out, s.to_dict(), s.entropy, s.level, byte_planes=False,
                     index_order=(2, 0, 3, 1) if s.ordered else (0, 1, 2, 3), stats=stats,
-                    ref_blobs=pred.blobs if pred is not None else None)
+                    ref_blobs=pred.blobs if pred is not None else None,
+                    depth=getattr(lf, "depth", None))
+    if getattr(lf, "depth", None) is not None:  # the returned source carries it as read_lfz's
+        object.__setattr__(source, "depth", lf.depth)
     t3 = time.perf_counter()
     return CompressResult(
         source, Path(out), size, raw_bytes(lf), s,
@@ -179,8 +181,12 @@ def psnr(lf: LightField, source: VQSource | LightField) -> float:
 
 
 def decompress(path: str | Path) -> LightField:
-    """Both stages: the full light field (every sample dequantised)."""
-    return load_lfz(path).to_lightfield()
+    """Both stages: the full light field (every sample dequantised), with its depth
+    channel when the file carries one."""
+    source = load_lfz(path)
+    lf = source.to_lightfield()
+    lf.depth = getattr(source, "depth", None)
+    return lf
 
 
 # -- --target-ratio -----------------------------------------------------------------------------
@@ -222,6 +228,18 @@ def _family(s: CompressionSettings) -> tuple[Any, ...]:
     return tuple(sorted((k, str(v)) for k, v in d.items()))
 
 
+class RatioError(LightslabError, ValueError):
+    """A ``target_ratio`` no setting can reach."""
+
+
+def max_ratio(lf: LightField | VQSource) -> float:
+    """An upper bound on the ratio any ``.lfz`` file of ``lf`` can reach, computed without
+    compressing: every file holds its fixed preamble and, in its header, each slab's
+    geometry (``LightSlab.to_dict``, as compact JSON), so it is never smaller than those."""
+    geometry = json.dumps([s.to_dict() for s in lf.slabs], separators=(",", ":"))
+    return raw_bytes(lf) / (_PRE.size + len(geometry.encode()))
+
+
 def compress_to_ratio(
     lf: LightField,
     out: str | Path,
@@ -238,6 +256,13 @@ def compress_to_ratio(
     codebook does not make a smaller file). Raises ValueError when none reaches the ratio.
     Returns the chosen result (written to ``out``) and every tried candidate's figures.
     """
+    if not target_ratio > 1.0:
+        raise RatioError(f"target ratio must exceed 1 (raw bytes / file bytes), got {target_ratio:g}")
+    bound = max_ratio(lf)
+    if target_ratio > bound:  # refused before any training
+        raise RatioError(f"no setting reaches {target_ratio:g}:1: a .lfz file of this light "
+                         f"field ({raw_bytes(lf) / 1e6:.1f} MB raw) holds at least its "
+                         f"header, so it reaches at most {bound:.0f}:1")
     cands = candidates or candidate_settings(base or CompressionSettings())
     tried: list[dict[str, Any]] = []
     best: tuple[float, CompressResult] | None = None
@@ -256,7 +281,7 @@ def compress_to_ratio(
                 best = (p, r)
         if best is None:
             top = max(t["ratio"] for t in tried) if tried else 0.0
-            raise ValueError(
+            raise RatioError(
                 f"no mode reaches {target_ratio}:1 (the smallest file gave {top:.1f}:1)")
         chosen = best[1]
         shutil.copyfile(chosen.path, out)  # the same bytes: compression is deterministic

@@ -25,6 +25,9 @@ recorded, so a decoder that would predict differently is refused. Every section 
 entropy-coded alone.
 Loading is the paper's stage 1 (entropy decoding); anything truncated, bit-flipped or
 inconsistent raises :class:`LfzError` naming the file and section.
+Files with a depth channel (version 4, ``header.depth``) end with one section per slab
+with depth and uv view (:mod:`._depthcodec`: 16-bit disparity, 8-bit confidence, zstd), so
+any view's depth decodes alone.
 """
 
 from __future__ import annotations
@@ -42,24 +45,32 @@ import zstandard
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from lightslab.lightfield import GeometryError, LightSlab
-from lightslab.lightfield._vq import VQSource, VQStage, tiled_grid_shape
-from lightslab.lightfield._vqpred import ViewPrediction, block_grid_shape
+from lightslab.lightfield import GeometryError, LightSlab, LightslabError, SlabDepth
+from lightslab.lightfield.sources import (
+    ViewPrediction,
+    VQSource,
+    VQStage,
+    block_grid_shape,
+    tiled_grid_shape,
+)
 
+from ._depthcodec import DEPTH_CODEC, MIN_STEP, DepthHeader, decode_slab, encode_slab
 from ._predict import RefCodecError, decode_ref, ref_crc
 
 MAGIC = b"LFZ\x1a"
 TRAILER = b"LFZE"
 CONTAINER_VERSION = 3
-# version 2 added the optional prediction sections, 3 the prediction's phase_step
-READ_VERSIONS = (1, 2, 3)
+# version 2 added the optional prediction sections, 3 the prediction's phase_step, 4 the
+# optional depth sections (written only by files that carry depth: others stay version 3)
+DEPTH_CONTAINER_VERSION = 4
+READ_VERSIONS = (1, 2, 3, 4)
 _PRE = struct.Struct("<4sHHII")
 _SEC = struct.Struct("<QQII")
 _END = struct.Struct("<4sQ")
 MAX_HEADER = 64 << 20
 
 
-class LfzError(ValueError):
+class LfzError(LightslabError, ValueError):
     """A ``.lfz`` file that cannot be read safely (corrupt, truncated, unsupported)."""
 
 
@@ -99,6 +110,7 @@ class Header(BaseModel):
     metadata: dict[str, Any]
     stats: dict[str, Any] = Field(default_factory=dict)
     prediction: PredictionHeader | None = None
+    depth: DepthHeader | None = None
 
 
 def index_bytes(n_codewords: int) -> int:
@@ -184,7 +196,8 @@ def save_lfz(source: VQSource, path: str | Path, settings: dict[str, Any],
              entropy: str = "zstd", level: int = 19, byte_planes: bool = False,
              index_order: tuple[int, int, int, int] = (0, 1, 2, 3),
              stats: dict[str, Any] | None = None,
-             ref_blobs: list[list[bytes]] | None = None) -> int:
+             ref_blobs: list[list[bytes]] | None = None,
+             depth: list[SlabDepth | None] | None = None) -> int:
     """Write ``source`` as one ``.lfz`` file; returns its size in bytes.
 
     ``index_order``: the order in which the index grid's axes ``(v, u, t, s)`` are stored
@@ -193,7 +206,8 @@ def save_lfz(source: VQSource, path: str | Path, settings: dict[str, Any],
     coder exploits. The loaded arrays are the same whatever the order.
 
     A predictive ``source`` needs ``ref_blobs``: per slab, the WebP bytes its reference
-    images were decoded from.
+    images were decoded from. ``depth`` (one entry per slab, None where a slab has none)
+    adds the depth sections (:mod:`._depthcodec`) and makes the file version 4.
     """
     if sorted(index_order) != [0, 1, 2, 3]:
         raise ValueError(f"index_order {index_order} is not a permutation of (0, 1, 2, 3)")
@@ -233,18 +247,22 @@ def save_lfz(source: VQSource, path: str | Path, settings: dict[str, Any],
             ref_bytes=[[len(b) for b in bl] for bl in ref_blobs],
             ref_crc=[[ref_crc(r) for r in refs] for refs in pv.refs],
         )
+    depth_header, depth_sections = _depth_sections(source.slabs, depth)
+    version = DEPTH_CONTAINER_VERSION if depth_header is not None else CONTAINER_VERSION
     header = Header(
-        format="lightslab-lfz", version=CONTAINER_VERSION, entropy=entropy,  # type: ignore[arg-type]
+        format="lightslab-lfz", version=version, entropy=entropy,  # type: ignore[arg-type]
         slabs=[s.to_dict() for s in source.slabs],
         background_rgb=[int(c) for c in source.background_rgb],
         stages=stages, settings=settings, metadata=dict(source.metadata),
-        stats=dict(stats or {}), prediction=pred_header,
+        stats=dict(stats or {}), prediction=pred_header, depth=depth_header,
     )
-    hbytes = header.model_dump_json().encode()
-    out = bytearray(_PRE.pack(MAGIC, CONTAINER_VERSION, 0, len(hbytes), zlib.crc32(hbytes)))
+    # without depth the header keeps its version 3 bytes (old readers refuse unknown keys)
+    hbytes = header.model_dump_json(exclude={"depth"} if depth_header is None else None).encode()
+    out = bytearray(_PRE.pack(MAGIC, version, 0, len(hbytes), zlib.crc32(hbytes)))
     out += hbytes
-    for raw in sections:
-        comp = _compress(raw, entropy, level)
+    coded = [(raw, entropy) for raw in sections] + [(raw, "zstd") for raw in depth_sections]
+    for raw, coder in coded:
+        comp = _compress(raw, coder, level if coder == entropy else 9)
         out += _SEC.pack(len(comp), len(raw), zlib.crc32(comp), zlib.crc32(raw))
         out += comp
     out += _END.pack(TRAILER, len(out) + _END.size)
@@ -324,7 +342,7 @@ def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
     slabs = _slabs(header, name)
     end = len(data) - _END.size
 
-    def section(label: str, want: int) -> bytes:
+    def section(label: str, want: int, entropy: str | None = None) -> bytes:
         nonlocal pos
         if pos + _SEC.size > end:
             raise LfzError(f"{name}: truncated in section {label}")
@@ -338,7 +356,7 @@ def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
         if zlib.crc32(comp) != ccrc:
             raise LfzError(f"{name}: checksum mismatch in section {label} (file corrupt)")
         try:
-            raw = _decompress(comp, header.entropy, rlen)
+            raw = _decompress(comp, entropy or header.entropy, rlen)
         except Exception as exc:  # any decoder failure on checksummed data is corruption
             raise LfzError(f"{name}: section {label} does not decode: {exc}") from exc
         if len(raw) != rlen or zlib.crc32(raw) != rcrc:
@@ -374,6 +392,7 @@ def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
             scs.append(sc)
         stages.append(VQStage(tile, codebooks[j], idx, srs, scs))
     prediction = _read_prediction(header, slabs, section, name)
+    depth = _read_depth(header, slabs, section, name)
     if pos != end:
         raise LfzError(f"{name}: {end - pos} unexpected bytes after the last section")
     bg = header.background_rgb
@@ -382,7 +401,53 @@ def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
                           prediction)
     except GeometryError as exc:
         raise LfzError(f"{name}: inconsistent sections: {exc}") from exc
+    # the depth channel rides on the source (renderers read ``getattr(src, "depth", None)``)
+    object.__setattr__(source, "depth", depth)
     return source, header
+
+
+def _depth_sections(
+    slabs: list[LightSlab], depth: list[SlabDepth | None] | None
+) -> tuple[DepthHeader | None, list[bytes]]:
+    if depth is None or all(d is None for d in depth):
+        return None, []
+    if len(depth) != len(slabs):
+        raise ValueError(f"{len(depth)} depth entries for {len(slabs)} slabs")
+    ranges: list[list[float] | None] = []
+    sections: list[bytes] = []
+    for slab, d in zip(slabs, depth, strict=True):
+        if d is None:
+            ranges.append(None)
+            continue
+        if tuple(d.disparity.shape) != slab.shape:
+            raise ValueError(f"{slab.name}: depth {d.disparity.shape} != slab {slab.shape}")
+        rng, views = encode_slab(d, MIN_STEP)
+        ranges.append(rng)
+        sections += views
+    header = DepthHeader(codec=DEPTH_CODEC, ranges=ranges, min_step=MIN_STEP)  # type: ignore[arg-type]
+    return header, sections
+
+
+def _read_depth(header: Header, slabs: list[LightSlab], section: Any,
+                name: str) -> list[SlabDepth | None] | None:
+    """Decode every view's depth (on open: about 3 bytes of zstd output per sample)."""
+    h = header.depth
+    if h is None:
+        return None
+    if header.version < DEPTH_CONTAINER_VERSION or len(h.ranges) != len(slabs):
+        raise LfzError(f"{name}: depth table for the wrong number of slabs or version")
+    out: list[SlabDepth | None] = []
+    for k, (slab, rng) in enumerate(zip(slabs, h.ranges, strict=True)):
+        if rng is None:
+            out.append(None)
+            continue
+        if len(rng) != 2 or not (np.isfinite(rng[0]) and np.isfinite(rng[1]) and rng[0] <= rng[1]):
+            raise LfzError(f"{name}: slab {k}: invalid depth range {rng}")
+        nv, nu, nt, ns = slab.shape
+        views = [section(f"depth {k}/{iv}/{iu}", 3 * nt * ns, h.entropy)
+                 for iv in range(nv) for iu in range(nu)]
+        out.append(decode_slab(views, slab.shape, float(rng[0]), float(rng[1]), h.min_step))
+    return out
 
 
 def _read_prediction(header: Header, slabs: list[LightSlab], section: Any,

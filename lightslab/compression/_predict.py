@@ -5,7 +5,7 @@ few bytes): a block that no view predicts well (occlusions, views too far apart)
 so its residual is the signal itself, as in plain VQ, instead of a worse-than-nothing
 prediction error.
 
-The model and its conventions are in :mod:`lightslab.lightfield._vqpred`. Reference images
+The model and its conventions are in :mod:`lightslab.lightfield.sources` (``_prediction``). Reference images
 are WebP-coded (OpenCV, lossy at ``ref_quality`` 1..100; above 100 lossless, OpenCV's
 convention) and the
 prediction is computed from the *decoded* references, exactly as a decoder will.
@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from lightslab.lightfield import LightField
-from lightslab.lightfield._vqpred import (
+from lightslab.lightfield import LightField, LightslabError
+from lightslab.lightfield.sources import (
     MAX_REFS,
     ViewPrediction,
     block_grid_shape,
@@ -35,7 +35,7 @@ from ._settings import CompressionSettings
 MAX_CANDIDATE_REFS = 4
 
 
-class RefCodecError(ValueError):
+class RefCodecError(LightslabError, ValueError):
     """A reference image that cannot be coded or decodes differently than it was coded."""
 
 

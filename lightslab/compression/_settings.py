@@ -24,7 +24,7 @@ Modes
   ``tile``. A fetch reads one block entry, four reference pixels and one codeword, or,
   where the decoder holds every phase of the references prefiltered, a block pointer, one
   reference pixel and one codeword: still O(1). See
-  :mod:`lightslab.lightfield._vqpred`. ``phase_step`` 2 (or 4) rounds every view's shift
+  :mod:`lightslab.lightfield.sources`. ``phase_step`` 2 (or 4) rounds every view's shift
   to half (or whole) pixels: four (or one) prefiltered phases per reference for the
   decoder to hold, instead of sixteen, for a little prediction quality.
 * ``warp``: ``predictive`` without the residual: every sample is its block's shifted
@@ -38,7 +38,7 @@ codeword minimising squared error + ``rd_lambda`` x its code length in bits (see
 :func:`~._vqcodec.rd_select`); decoding is unchanged.
 
 Every mode may add ``shear`` (``"auto"`` or a disparity in st pixels per uv step): tiles
-sheared along a focal plane (see :mod:`lightslab.lightfield._vq`).
+sheared along a focal plane (see :mod:`lightslab.lightfield.sources`).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
-from lightslab.lightfield._vq import Tile
+from lightslab.lightfield import Tile
 
 Mode = Literal["paper", "ordered", "ycc", "residual", "predictive", "warp"]
 MODES: tuple[str, ...] = ("paper", "ordered", "ycc", "residual", "predictive", "warp")

@@ -4,7 +4,7 @@ A slab's samples ``(NV, NU, NT, NS, 3)`` are placed in the stage's *tiled grid* 
 shifted by ``shift_row[iv]``, ``shift_col[iu]`` st pixels, zero for unsheared tiles), padded
 by edge replication to whole tiles of ``(V, U, T, S)`` samples, and split into tiles in
 row-major tile order; each tile's samples are in ``(V, U, T, S)`` row-major order, RGB last,
-as :mod:`lightslab.lightfield._vq` addresses them.
+as :mod:`lightslab.lightfield.sources` addresses them.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lightslab.lightfield._vq import Tile, tiled_grid_shape
+from lightslab.lightfield import Tile, tiled_grid_shape
 
 
 def parse_tile(text: str) -> Tile:

@@ -16,14 +16,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lightslab.lightfield import LightField
-from lightslab.lightfield._vq import Tile, VQSource, VQStage, tiled_grid_shape
-from lightslab.lightfield._vqpred import ViewPrediction
+from lightslab.lightfield import F32, LightField, Tile, ViewPrediction, VQSource, VQStage, tiled_grid_shape
 
 from ._settings import CompressionSettings
 from ._tiles import grid_to_tiles, sheared_grid
 
-F32 = NDArray[np.float32]
 Progress = Callable[[str, int, int], None]
 
 # BT.601 full-range RGB -> YCbCr (offsets dropped: k-means is translation-invariant).

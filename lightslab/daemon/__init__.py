@@ -2,7 +2,7 @@
 hardware), the runner (sequence, states, pause points), the SQLite journal, the service and
 its REST API.
 
-Units and frames: joints in SI (m, rad) as the drivers take them; recipe files in mm and
+Units and frames: joints in mm (x, y) and rad as the drivers take them; recipe files in mm and
 degrees; slabs and camera poses in mm in the daemon's *world* frame (origin at the object
 centre on the turntable axis, z up along the turntable axis, y from the home camera
 towards the object), which is the simulation's world frame on the sim rig.

@@ -14,7 +14,7 @@ Output directory (the recipe's ``output``)::
 
 Phases are the steps' ``k`` (0: lens, 1: gantry); ``iu`` numbers the poses of a phase.
 Units: poses ``x_mm, y_mm, pan_rad, tilt_rad, turntable_rad`` as
-:data:`lightslab.calibration.POSE_COLUMNS`; joints SI on the wire.
+:data:`lightslab.calibration.POSE_COLUMNS`, which are the drivers' joint units too.
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import yaml
-from numpy.typing import NDArray
 
 from lightslab.calibration import (
     BoardSpec,
@@ -39,38 +38,33 @@ from lightslab.calibration import (
     calibrate_intrinsics,
     detect_corners,
     load_board,
+    load_pose_file,
     plan_gantry_poses,
     plan_lens_poses,
     read_image,
     solve_gantry,
 )
+from lightslab.lightfield import F64
 
 from ._models import RecipeError
 from ._plan import Step
 
-F64 = NDArray[np.float64]
 PHASES = ("lens", "gantry")
 
 
 def steps_from_poses(phase: int, poses: F64, first_index: int) -> list[Step]:
     """Steps of one phase from ``(N, 5)`` calibration poses (mm, rad)."""
-    return [Step(first_index + i, phase, 0, i, float(p[4]), float(p[0]) / 1e3,
-                 float(p[1]) / 1e3, float(p[2]), float(p[3])) for i, p in enumerate(poses)]
+    return [Step(first_index + i, phase, 0, i, float(p[4]), float(p[0]),
+                 float(p[1]), float(p[2]), float(p[3])) for i, p in enumerate(poses)]
 
 
 def read_pose_file(path: str | Path) -> F64:
-    """Poses from a ``calibrate plan`` file (``captures:`` in mm and degrees)."""
+    """Poses ``(N, 5)`` (mm, rad) from a ``calibrate plan`` file (``captures:`` in mm and
+    degrees); problems name ``file:line:column``."""
     p = Path(path)
-    try:
-        d = yaml.safe_load(p.read_text())
-        caps = d["captures"]
-        return np.array([[float(c["x_mm"]), float(c["y_mm"]), math.radians(float(c["pan_deg"])),
-                          math.radians(float(c["tilt_deg"])),
-                          math.radians(float(c.get("turntable_deg", 0.0)))] for c in caps])
-    except FileNotFoundError as exc:
-        raise RecipeError(f"{p}: no such pose file") from exc
-    except (KeyError, TypeError, ValueError, yaml.YAMLError) as exc:
-        raise RecipeError(f"{p}: not a pose list from `lightslab calibrate plan` ({exc})") from exc
+    if not p.is_file():
+        raise RecipeError(f"{p}: no such pose file")
+    return load_pose_file(p, error=RecipeError).poses()
 
 
 def nominal_for(standoff_mm: float) -> GantryNominal:
@@ -107,7 +101,7 @@ def write_observations(out_dir: Path, phase: int) -> Path:
     caps = []
     for d in _sidecars(out_dir / "raw", phase):
         j = d["joints_read_back"]
-        caps.append({"image": f"raw/{d['image']}", "x_mm": j["x"] * 1e3, "y_mm": j["y"] * 1e3,
+        caps.append({"image": f"raw/{d['image']}", "x_mm": j["x"], "y_mm": j["y"],
                      "pan_deg": math.degrees(j["pan"]), "tilt_deg": math.degrees(j["tilt"]),
                      "turntable_deg": math.degrees(j["turntable"])})
     path = out_dir / f"{PHASES[phase]}-observations.yaml"
@@ -127,7 +121,7 @@ def _detections(out_dir: Path, phase: int, board: BoardSpec) -> tuple[list[Any],
             continue
         j = d["joints_read_back"]
         dets.append(det)
-        poses.append(np.array([j["x"] * 1e3, j["y"] * 1e3, j["pan"], j["tilt"], j["turntable"]]))
+        poses.append(np.array([j["x"], j["y"], j["pan"], j["tilt"], j["turntable"]]))
     return dets, poses, skipped
 
 

@@ -6,7 +6,8 @@ simulation's twins). Every hardware call holds one lock for a bounded time and e
 polls in short slices, so :meth:`RigEngine.estop` gets in within one poll and a hung device
 ends in a :class:`~lightslab.drivers.DeviceTimeout` naming it, never a hung daemon.
 
-Units: joints SI (m, rad); times in wall seconds except ``sim_sleep`` (the rig's time,
+Units: joints in mm (``x``, ``y``) and rad (``pan``, ``tilt``, ``turntable``), poses and
+tolerances alike; times in wall seconds except ``sim_sleep`` (the rig's time,
 which on a sim rig runs ``time_scale`` times faster).
 """
 

@@ -55,15 +55,12 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from lightslab.lightfield import LightFieldStore
-from lightslab.lightfield._store import progress_bar
+from lightslab.lightfield import F64, LightFieldStore, LightslabError, progress_bar
 
 from ._journal import Journal
 
-F64 = NDArray[np.float64]
 DatasetFormat = Literal["nerfstudio", "colmap"]
 DATASET_FORMATS: tuple[str, ...] = ("nerfstudio", "colmap")
 #: Written last into every export: marks a whole export (and one ``overwrite`` may replace).
@@ -79,7 +76,7 @@ _OPENCV_MODELS = {"LENSMODEL_OPENCV4": 4, "LENSMODEL_OPENCV5": 5, "LENSMODEL_OPE
 _GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # camera axes: OpenCV -> OpenGL (and back)
 
 
-class ExportError(ValueError):
+class ExportError(LightslabError, ValueError):
     """Bad input for an export (the message names the file)."""
 
 

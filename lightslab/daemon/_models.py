@@ -13,6 +13,8 @@ from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from lightslab.lightfield import LightslabError
+
 
 class DaemonState(StrEnum):
     """The daemon's states (see ``docs/daemon.md`` for the diagram)."""
@@ -37,7 +39,7 @@ class DaemonState(StrEnum):
 TERMINAL_SCAN_STATES = frozenset({DaemonState.DONE, DaemonState.ABORTED})
 
 
-class DaemonError(Exception):
+class DaemonError(LightslabError):
     """Base of the daemon's user-facing errors (one line each)."""
 
 

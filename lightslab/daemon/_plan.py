@@ -3,8 +3,9 @@ geometry that turns joint positions into camera poses, and ``estimate_duration``
 
 Frames and units
 ----------------
-* Joints are SI (m for ``x``/``y``, rad for ``pan``/``tilt``/``turntable``), as the drivers
-  take them; the calibration's pose columns are ``x_mm, y_mm, pan_rad, tilt_rad``.
+* Joints are in mm for ``x``/``y`` and rad for ``pan``/``tilt``/``turntable``, as the
+  drivers take them (``joint_unit``) and as the calibration's pose columns
+  ``x_mm, y_mm, pan_rad, tilt_rad`` are.
 * The calibration's reference frame ``ref`` is the camera's OpenCV frame at home
   (:mod:`lightslab.calibration`). The daemon's **world** frame, in mm: origin at the foot
   of the perpendicular from the home centre of projection to the turntable axis (the
@@ -27,15 +28,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from lightslab.calibration import GantryGeometry, GantryNominal, LensModel, aim
 from lightslab.drivers import JOINTS, RigDevices, SoftLimitError, joint_unit
-from lightslab.lightfield import LightSlab, Quad
+from lightslab.lightfield import F64, LightSlab, Quad
 
 from ._recipe import Recipe
-
-F64 = NDArray[np.float64]
 
 
 def _rot_z(theta_rad: float) -> F64:
@@ -76,12 +74,12 @@ class ScanGeometry:
         return cls.from_gantry(GantryGeometry.load(path), str(path))
 
     def poses_array(self, joints: Mapping[str, float]) -> F64:
-        return np.array([[joints.get("x", 0.0) * 1e3, joints.get("y", 0.0) * 1e3,
+        return np.array([[joints.get("x", 0.0), joints.get("y", 0.0),
                           joints.get("pan", 0.0), joints.get("tilt", 0.0),
                           joints.get("turntable", 0.0)]])
 
     def T_world_cam(self, joints: Mapping[str, float]) -> F64:
-        """Camera-to-world (OpenCV camera axes, mm) at SI joint positions."""
+        """Camera-to-world (OpenCV camera axes, mm) at joint positions (mm, rad)."""
         return self.T_world_ref @ self.gantry.T_ref_cam(self.poses_array(joints))[0]
 
     def to_ref(self, p_world_mm: Sequence[float]) -> F64:
@@ -133,20 +131,21 @@ class ScanGeometry:
 @dataclass(frozen=True)
 class Step:
     """One image of the plan: orientation ``k`` (0-based), uv sample ``(iv, iu)`` and the
-    commanded joint targets (SI)."""
+    commanded joint targets (mm for x/y, rad for the others)."""
 
     index: int
     k: int
     iv: int
     iu: int
     turntable_rad: float
-    x_m: float
-    y_m: float
+    x_mm: float
+    y_mm: float
     pan_rad: float
     tilt_rad: float
 
     def pose(self) -> dict[str, float]:
-        return {"x": self.x_m, "y": self.y_m, "pan": self.pan_rad, "tilt": self.tilt_rad,
+        """The joint targets as the drivers take them (mm, rad)."""
+        return {"x": self.x_mm, "y": self.y_mm, "pan": self.pan_rad, "tilt": self.tilt_rad,
                 "turntable": self.turntable_rad}
 
     def to_dict(self) -> dict[str, Any]:
@@ -154,6 +153,10 @@ class Step:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Step:
+        d = dict(d)
+        for axis in ("x", "y"):  # journals written before the joints went to mm
+            if f"{axis}_m" in d and f"{axis}_mm" not in d:
+                d[f"{axis}_mm"] = float(d.pop(f"{axis}_m")) * 1e3
         return cls(**{k: d[k] for k in cls.__dataclass_fields__})
 
 
@@ -200,7 +203,7 @@ def place_camera(geometry: ScanGeometry, u_mm: float, v_mm: float,
     pan = tilt = 0.0
     for _ in range(6):
         pan, tilt = geometry.aim(x, y, recipe.aim.target_mm)
-        C = geometry.T_world_cam({"x": x / 1e3, "y": y / 1e3, "pan": pan, "tilt": tilt})[:3, 3]
+        C = geometry.T_world_cam({"x": x, "y": y, "pan": pan, "tilt": tilt})[:3, 3]
         d, *_ = np.linalg.lstsq(A, C - want, rcond=None)
         x, y = x - float(d[0]), y - float(d[1])
         if abs(d[0]) + abs(d[1]) < 1e-4:  # 0.1 um
@@ -222,7 +225,7 @@ def build_plan(recipe: Recipe, geometry: ScanGeometry) -> Plan:
             aims[(iv, iu)] = place_camera(geometry, float(xs[iu]), float(ys[iv]), recipe)
         x_mm, y_mm, pan, tilt = aims[(iv, iu)]
         steps.append(Step(i, k, iv, iu, math.radians(recipe.turntable_deg[k]),
-                          x_mm / 1e3, y_mm / 1e3, pan, tilt))
+                          x_mm, y_mm, pan, tilt))
     slabs = tuple(geometry.slab_object(recipe, a) for a in recipe.turntable_deg)
     return Plan(tuple(steps), slabs)
 
@@ -372,7 +375,7 @@ def _keystone_builds(plan: Plan, capacity: int) -> list[bool]:
     cache: dict[tuple[float, ...], None] = {}
     out = []
     for s in plan.steps:
-        key = (round(s.x_m, 9), round(s.y_m, 9), round(s.pan_rad, 9), round(s.tilt_rad, 9))
+        key = (round(s.x_mm, 6), round(s.y_mm, 6), round(s.pan_rad, 9), round(s.tilt_rad, 9))
         hit = key in cache
         if hit:
             del cache[key]  # re-inserted below: most recently used last
@@ -399,7 +402,7 @@ def estimate_duration(plan: Plan, recipe: Recipe, devices: RigDevices, time_scal
 
     * **move**: per step the slowest joint's rest-to-rest trapezoid from the previous
       target (the joints move together; profiles from :func:`_joint_profiles`) plus
-      :attr:`StepCosts.move_overhead_s`. The first move starts at ``start_pose`` (SI;
+      :attr:`StepCosts.move_overhead_s`. The first move starts at ``start_pose`` (mm, rad;
       default home, all zero, where a freshly started daemon stands).
     * **settle**: the recipe's dwell.
     * **capture**: the camera exposes frames at ``fps`` (default the rig file's) whether

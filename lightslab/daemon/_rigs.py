@@ -3,7 +3,8 @@ simulation's wire-protocol twins (:func:`start_twins`), so the real drivers run 
 simulated devices (:func:`open_rig_with_twins`). ``lightslab rig check``, the daemon, the
 tests and the benchmarks use these helpers.
 
-Units: the rig file's (SI: m, rad, s); ``time_scale`` speeds up the twins' simulated time.
+Units: each joint's (mm for ``x``/``y``, rad for the rotary joints, as the rig file's
+properties give them), seconds; ``time_scale`` speeds up the twins' simulated time.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from lightslab.lightfield import RigFileError
 
 DEFAULT_SIM_RIG = Path(__file__).resolve().parents[2] / "configs" / "rigs" / "sim.yaml"
 TWIN_KINDS = ("dynamixel", "modbus", "grbl")
@@ -110,7 +113,7 @@ def start_twins(
                     cmds = j.commands or {}
                     if any(cmds.get(k, v) != v for k, v in
                            (("move", 1), ("home", 2), ("reset", 4), ("stop", 8))):
-                        raise ValueError(f"{devices.path}: joint {name}: the Modbus twin "
+                        raise RigFileError(f"{devices.path}: joint {name}: the Modbus twin "
                                          "implements command codes move=1 home=2 reset=4 "
                                          "stop=8 only")
                     drives.append(tw.ModbusDrive(int(j.id), name, j.scale * j.direction,

@@ -201,7 +201,7 @@ class ScanRunner:
             return None
         out: dict[str, float] = {}
         if s.tolerance_mm is not None:
-            out.update(x=s.tolerance_mm / 1e3, y=s.tolerance_mm / 1e3)
+            out.update(x=s.tolerance_mm, y=s.tolerance_mm)
         if s.tolerance_deg is not None:
             out.update({n: float(np.radians(s.tolerance_deg)) for n in ("pan", "tilt", "turntable")})
         return out
@@ -345,7 +345,7 @@ class ScanRunner:
             sidecar = {
                 "step": step.index, "k": step.k, "iv": step.iv, "iu": step.iu,
                 "joints_commanded": step.pose(), "joints_read_back": joints,
-                "units": "SI (m, rad); T_world_cam in mm, OpenCV camera axes",
+                "units": "joints mm (x, y) and rad; T_world_cam in mm, OpenCV camera axes",
                 "T_world_cam": self.geometry.T_world_cam(joints).tolist(),
                 "timestamp_s": frame.timestamp_s, "not_before_s": not_before,
                 "exposure_s": frame.exposure_s, "gain_db": frame.gain_db,

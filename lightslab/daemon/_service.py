@@ -103,7 +103,7 @@ def plan_for(recipe: Recipe, rig_path: str | Path, devices: RigDevices,
 
 def _fmt_step(s: Step) -> str:
     return (f"step {s.index}: orientation {s.k + 1} ({s.turntable_rad * 57.29577951308232:g} deg), "
-            f"iv {s.iv}, iu {s.iu}: x {s.x_m * 1e3:.1f} mm, y {s.y_m * 1e3:.1f} mm, "
+            f"iv {s.iv}, iu {s.iu}: x {s.x_mm:.1f} mm, y {s.y_mm:.1f} mm, "
             f"pan {s.pan_rad * 57.29577951308232:.2f} deg, tilt {s.tilt_rad * 57.29577951308232:.2f} deg")
 
 

@@ -1,8 +1,9 @@
 """Drivers for the real rig: device protocols, backends (Dynamixel, Modbus, GRBL, OpenCV
 camera), the rig file's ``devices:`` section and :class:`Rig`, which opens them all.
 
-Units: SI throughout (metres for ``x``/``y``, radians for ``pan``/``tilt``/``turntable``,
-seconds); each backend converts with the rig file's scale and zero. Every failure is a
+Units: each joint in its kind's unit (:func:`joint_unit`: millimetres for ``x``/``y``,
+radians for ``pan``/``tilt``/``turntable``), times in seconds; each backend converts with
+the rig file's ``scale_per_<unit>`` and ``zero_counts``. Every failure is a
 typed :class:`DeviceError` naming the device and the fault.
 """
 

@@ -4,8 +4,22 @@
 
 from __future__ import annotations
 
+from lightslab.lightfield import LightslabError, RigFileError
 
-class DeviceError(OSError):
+__all__ = [
+    "AlarmError",
+    "CommandRejected",
+    "CommunicationError",
+    "DeviceError",
+    "DeviceTimeout",
+    "FrameError",
+    "HardwareFault",
+    "RigFileError",
+    "SoftLimitError",
+]
+
+
+class DeviceError(LightslabError, OSError):
     """A device could not do what was asked. ``device`` and ``fault`` say which and why."""
 
     def __init__(self, device: str, fault: str, detail: str = "") -> None:
@@ -51,7 +65,3 @@ class CommandRejected(DeviceError):  # noqa: N818 (names the condition)
 
 class FrameError(DeviceError):
     """A camera could not deliver a fresh frame (dropped, stale or none)."""
-
-
-class RigFileError(ValueError):
-    """A rig file that cannot be used; the message starts with ``file:line:``."""

@@ -6,8 +6,9 @@ buffer. Real-time bytes (``?``, ``!``, ``~``, ``0x18``, ``0x85``) bypass the buf
 thread parses every line: ``ok`` / ``error:n`` answer the oldest pending line, ``ALARM:n``
 latches an alarm, ``<...>`` is a status report.
 
-Units: axis positions are SI (metres, or radians for a rotary axis); each axis's ``scale``
-gives wire units (mm or degrees) per SI unit. Feeds are sent in wire units per minute.
+Units: axis positions are in the joint's unit (mm, or rad for a rotary axis); each
+axis's ``scale`` gives wire units (mm or degrees) per joint unit (1.0 for a gantry axis in
+mm). Feeds are sent in wire units per minute.
 
 Moves are absolute (``G90``), so a move whose ``ok`` was lost can be re-sent safely: after
 an answer times out the driver re-synchronises its character count from the status report's
@@ -95,7 +96,7 @@ class _Pending:
 
 class GrblController:
     """One GRBL controller. ``axes`` maps axis letters (``X``, ``Y``, ``Z``) to their
-    wire-units-per-SI ``scale``."""
+    ``scale``, wire units per joint unit (mm per mm: 1.0)."""
 
     backend = "grbl"
 
@@ -298,21 +299,23 @@ class GrblController:
         self.command("$X", idempotent=True)
         self.alarm = None
 
-    def move(self, targets: Mapping[str, float], feed_si: float | None = None) -> None:
-        """Absolute move of several axes (SI units) in one G-code line."""
+    def move(self, targets: Mapping[str, float], feed: float | None = None) -> None:
+        """Absolute move of several axes (joint units) in one G-code line; ``feed`` in joint
+        units per second."""
         if self.alarm is not None:
             raise AlarmError(self.name, self._alarm_faults(), "move refused")
         words = " ".join(f"{k}{v * self.scales[k]:.4f}" for k, v in targets.items())
-        if feed_si:
-            feed = min(feed_si * self.scales[k] for k in targets) * 60.0
-            self.command(f"G90 G1 {words} F{feed:.1f}", idempotent=True)
+        if feed:
+            wire_feed = min(feed * self.scales[k] for k in targets) * 60.0
+            self.command(f"G90 G1 {words} F{wire_feed:.1f}", idempotent=True)
         else:
             self.command(f"G90 G0 {words}", idempotent=True)
 
-    def jog(self, letter: str, delta_si: float, feed_si: float) -> None:
-        """Relative jog (``$J=G91 ...``); cancel with :meth:`jog_cancel`."""
+    def jog(self, letter: str, delta: float, feed: float) -> None:
+        """Relative jog (``$J=G91 ...``) by ``delta`` joint units at ``feed`` per second;
+        cancel with :meth:`jog_cancel`."""
         scale = self.scales[letter]
-        self.command(f"$J=G91 G21 {letter}{delta_si * scale:.4f} F{feed_si * scale * 60:.1f}")
+        self.command(f"$J=G91 G21 {letter}{delta * scale:.4f} F{feed * scale * 60:.1f}")
 
     def jog_cancel(self) -> None:
         self.realtime(b"\x85")
@@ -331,7 +334,8 @@ class GrblController:
 
     def wait_idle(self, goals: Mapping[str, float], tolerances: Mapping[str, float],
                   timeout: float) -> float:
-        """Poll status until Idle with every axis within tolerance of its goal (SI)."""
+        """Poll status until Idle with every axis within tolerance of its goal (joint
+        units)."""
         t0 = time.monotonic()
         letters = list(self.scales)
         while True:
@@ -352,12 +356,13 @@ class GrblController:
 
 
 class GrblAxis:
-    """One GRBL axis (``X``/``Y``/``Z``) as an :class:`~lightslab.drivers.Axis`."""
+    """One GRBL axis (``X``/``Y``/``Z``) as an :class:`~lightslab.drivers.Axis`: targets,
+    ``limits`` and ``tolerance`` in the joint's unit (mm for a gantry axis)."""
 
     backend = "grbl"
 
     def __init__(self, controller: GrblController, letter: str, name: str,
-                 limits: tuple[float, float], tolerance: float = 1e-4,
+                 limits: tuple[float, float], tolerance: float = 0.1,
                  velocity: float | None = None) -> None:
         if letter not in "XYZ" or len(letter) != 1:
             raise ValueError(f"GRBL axis must be X, Y or Z, got {letter!r}")
@@ -393,7 +398,7 @@ class GrblAxis:
         return self.ctl.status().mpos["XYZ".index(self.letter)] / self.ctl.scales[self.letter]
 
     def jog(self, delta: float, speed: float) -> None:
-        """Jog by ``delta`` (SI) at ``speed`` (SI/s) as an absolute ``$J=G90`` target, so
+        """Jog by ``delta`` (joint units) at ``speed`` (per s) as an absolute ``$J=G90`` target, so
         the soft limits are checked before sending; stop early with ``ctl.jog_cancel()``."""
         target = self.position() + delta
         self.check_limits(target)

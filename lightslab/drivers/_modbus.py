@@ -4,7 +4,8 @@ port, or TCP).
 The register map comes from the rig file (:class:`ModbusRegisterMap`): holding registers
 ``target`` and ``actual`` are int32 counts in two registers, high word first; ``command``
 takes the drive's command codes; ``status`` carries the in-position, alarm, homed, moving
-and limit bits. Counts ``= round(position_si * scale) + zero_counts``.
+and limit bits. Counts ``= round(position * scale) + zero_counts``, ``position`` in the
+joint's unit (mm or rad).
 
 Every request retries a bounded number of times on no reply, a corrupt reply or a "busy"
 exception (codes 5 and 6); a serial link is flushed (closed and reopened) between tries, so
@@ -156,13 +157,13 @@ class ModbusBus:
 
 @dataclass
 class ModbusAxis:
-    """A positioning drive as an :class:`~lightslab.drivers.Axis` (SI units)."""
+    """A positioning drive as an :class:`~lightslab.drivers.Axis` (the joint's unit)."""
 
     bus: ModbusBus
     unit: int
     name: str
     limits: tuple[float, float]
-    scale: float  # counts per SI unit
+    scale: float  # counts per joint unit (mm or rad)
     zero_counts: int = 0
     tolerance: float = 1e-3
     registers: ModbusRegisterMap = field(default_factory=ModbusRegisterMap)
@@ -174,7 +175,7 @@ class ModbusAxis:
     def to_counts(self, value: float) -> int:
         return round(value * self.scale) + self.zero_counts
 
-    def to_si(self, counts: int) -> float:
+    def to_joint(self, counts: int) -> float:
         return (counts - self.zero_counts) / self.scale
 
     def check_limits(self, target: float) -> None:
@@ -220,10 +221,10 @@ class ModbusAxis:
 
     def position(self) -> float:
         hi, lo = self.bus.read_registers(self.name, self.unit, self.registers.actual, 2)
-        return self.to_si(_join32(hi, lo))
+        return self.to_joint(_join32(hi, lo))
 
     def _raw_status(self) -> tuple[int, float, int]:
-        """(status word, position SI, alarm code) in one read when the map allows."""
+        """(status word, position in joint units, alarm code) in one read when the map allows."""
         r = self.registers
         addrs = [r.status, r.actual, r.actual + 1] + ([r.alarm_code] if r.alarm_code is not None
                                                       else [])
@@ -231,7 +232,7 @@ class ModbusAxis:
         if hi_addr - lo_addr < 16:
             regs = self.bus.read_registers(self.name, self.unit, lo_addr, hi_addr - lo_addr + 1)
             word = regs[r.status - lo_addr]
-            pos = self.to_si(_join32(regs[r.actual - lo_addr], regs[r.actual + 1 - lo_addr]))
+            pos = self.to_joint(_join32(regs[r.actual - lo_addr], regs[r.actual + 1 - lo_addr]))
             alarm = regs[r.alarm_code - lo_addr] if r.alarm_code is not None else 0
             return word, pos, alarm
         word = self.bus.read_registers(self.name, self.unit, r.status, 1)[0]

@@ -1,8 +1,10 @@
 """The device protocols every backend implements, and the records they return.
 
-Units: axis positions and targets are SI — metres for linear joints (``x``, ``y``),
-radians for rotary ones (``pan``, ``tilt``, ``turntable``); times in seconds. A backend
-converts to its device's units (ticks, counts, mm) with the rig file's scale and offset.
+Units: an axis's positions, targets, ``limits`` and ``tolerance`` are in its joint's
+unit, fixed by the joint's kind (:func:`~lightslab.drivers.joint_unit`): millimetres for
+the linear joints (``x``, ``y``), radians for the rotary ones (``pan``, ``tilt``,
+``turntable``); times in seconds. A backend converts to its device's units (ticks,
+counts, GRBL's mm) with the rig file's ``scale_per_<unit>`` and ``zero_counts``.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ class DeviceInfo:
 
 @dataclass(frozen=True)
 class AxisStatus:
-    """One read of an axis: ``position`` SI, flags, and active fault codes."""
+    """One read of an axis: ``position`` in the joint's unit (mm or rad), flags, and
+    active fault codes."""
 
     position: float
     moving: bool
@@ -54,7 +57,9 @@ class Frame:
 
 @runtime_checkable
 class Axis(Protocol):
-    """One joint. ``move_to`` checks ``limits`` before sending anything
+    """One joint, in its joint's unit (mm for ``x``/``y``, rad for ``pan``, ``tilt``,
+    ``turntable``: :func:`~lightslab.drivers.joint_unit`). ``move_to`` checks ``limits``
+    before sending anything
     (:class:`~lightslab.drivers.SoftLimitError`) and returns once the command is accepted;
     ``wait_settled`` blocks until in position (or raises on a fault or the timeout)."""
 

@@ -31,12 +31,14 @@ from ._rigfile import (
     load_rig_devices,
 )
 
-DEFAULT_TOLERANCE = {"x": 1e-4, "y": 1e-4, "pan": 2e-3, "tilt": 2e-3, "turntable": 2e-3}
+#: In-position tolerance where the rig file gives none, in the joint's unit (mm, rad).
+DEFAULT_TOLERANCE = {"x": 0.1, "y": 0.1, "pan": 2e-3, "tilt": 2e-3, "turntable": 2e-3}
 
 
 @dataclass
 class DeviceReport:
-    """One line of ``rig check``. ``position`` SI (``unit``), ``latency_ms`` the median
+    """One line of ``rig check``. ``position`` in ``unit`` (the joint's: mm or rad),
+    ``latency_ms`` the median
     round trip of a read; ``error`` is set when the device could not be reached."""
 
     name: str
@@ -214,7 +216,8 @@ class Rig:
                                      f"[{lo:.6g}, {hi:.6g}]")
 
     def move_pose(self, pose: Mapping[str, float], timeout: float = 30.0) -> float:
-        """Move the joints in ``pose`` (SI) together; returns the wall time to settle.
+        """Move the joints in ``pose`` (each in its unit: mm for x/y, rad for pan, tilt,
+        turntable) together; returns the wall time to settle.
 
         Every target is checked against its soft limits before the first byte goes out."""
         self.check_pose(pose)

@@ -24,8 +24,7 @@ from numpy.typing import NDArray
 
 from ._camera import PinholeCamera
 from ._slab import LightSlab
-
-F64 = NDArray[np.float64]
+from ._types import F64
 
 KIND_PLANE, KIND_SPHERE = 0, 1
 # Primitive row: kind, centre(3), e1(3), e2(3), half1, half2 | radius, checker period,

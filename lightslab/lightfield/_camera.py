@@ -19,11 +19,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._quad import F64, GeometryError
+from ._errors import LightslabError
+from ._quad import GeometryError
 from ._slab import LightSlab
+from ._types import F64
 
 
-class CameraError(ValueError):
+class CameraError(LightslabError, ValueError):
     """A camera description that cannot be used; the message names the file."""
 
 

@@ -23,13 +23,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-F64 = NDArray[np.float64]
+from ._errors import LightslabError
+from ._types import F64
 
 #: Relative tolerance on the smallest singular value of the corner matrix for planarity.
 PLANARITY_RTOL = 1e-7
 
 
-class GeometryError(ValueError):
+class GeometryError(LightslabError, ValueError):
     """Bad slab geometry; the message says which quadrilateral and what is wrong."""
 
 

@@ -25,7 +25,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._quad import F64, GeometryError, Quad
+from ._quad import GeometryError, Quad
+from ._types import F64
 
 Centres = Literal["corner", "cell"]
 
@@ -191,6 +192,42 @@ class LightSlab:
         sc = float(np.sign(np.dot(e_u, e_col)) or 1.0)
         sr = float(np.sign(np.dot(e_v, e_row)) or 1.0)
         return sc, sr
+
+    def disparity_row_ratio(self) -> float:
+        """St rows a scene point moves per uv row step, over the st columns it moves per uv
+        column step, at the quads' centres: ``(dv / dt) / (du / ds)`` with ``du``, ``dv`` the
+        world length of one uv index step and ``ds``, ``dt`` of one st pixel. 1 for square
+        sampling; 0.5 for a uv grid twice as wide as high (same counts) over a square st
+        image. A disparity ``D`` (st columns per uv column step) moves a point by
+        ``D * disparity_row_ratio()`` rows per uv row step, which keeps one ``D`` one depth
+        on both axes (exact for parallel planes). 1 where a plane is at infinity or an
+        axis has a single sample."""
+        if self.uv.at_infinity or self.st.at_infinity:
+            return 1.0
+        (su, _), (sv, _) = self.uv_index_affine()
+        (ss, _), (st_, _) = self.st_index_affine()
+        if 0.0 in (su, sv, ss, st_):
+            return 1.0
+
+        def lengths(q: Quad) -> tuple[float, float]:
+            c = q.tex.mean(axis=0)
+            h = 1e-4 * max(np.ptp(q.tex[:, 0]), np.ptp(q.tex[:, 1]))
+            out = []
+            for d in (np.array([h, 0.0]), np.array([0.0, h])):
+                p1, p0 = q.tex_to_xyzw(c + d), q.tex_to_xyzw(c - d)
+                out.append(float(np.linalg.norm(p1[:3] / p1[3] - p0[:3] / p0[3])) / (2 * h))
+            return out[0], out[1]
+
+        (lu, lv), (ls, lt) = lengths(self.uv), lengths(self.st)
+        du, dv, ds, dt = lu / abs(su), lv / abs(sv), ls / abs(ss), lt / abs(st_)
+        return float((dv / dt) / (du / ds))
+
+    def disparity_steps(self) -> tuple[float, float]:
+        """``(col_step, row_step)``: st column and row shift per +1 step in iu and iv for
+        a unit disparity: :meth:`disparity_signs` with the row scaled by
+        :meth:`disparity_row_ratio`."""
+        sc, sr = self.disparity_signs()
+        return sc, sr * self.disparity_row_ratio()
 
     def to_dict(self) -> dict[str, object]:
         """The ``info --json`` form: uv/st corners, texture coords and sample counts."""

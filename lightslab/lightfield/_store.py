@@ -11,12 +11,26 @@ Layout
                              chunks (1, 1, NT, NS, 3): one st image per chunk, zstd
                              compressed; chunk files at ``slabK/c/IV/IU/0/0/0``
 
+Optional, derived from the images (and dropped from the manifest when an image of the slab
+is written again)::
+
+      depth0/ depth1/ ...    per slab with a depth channel (:class:`SlabDepth`): zarr arrays
+                             ``disparity`` and ``confidence``, float32 (NV, NU, NT, NS),
+                             chunks (1, 1, NT, NS), zstd
+      mipmap/                4D mipmap levels (``lightslab.viewer.build_mipmap``): one uint8
+                             array ``uvA_stB_slabK`` (NV', NU', NT', NS', 3) per level and slab
+
 The manifest ``lightfield.json`` holds ``format`` (``"lightslab-store"``),
 ``format_version``, ``slabs`` (each :meth:`LightSlab.to_dict`), ``background_rgb``,
 ``metadata`` (provenance: the importer, source path, anything JSON-serialisable),
 ``checksum_algorithm`` (``"sha256"``) and ``checksums``: per slab an ``NV x NU`` nested
 list holding, for each image written, the hex sha256 of its ``(NT, NS, 3)`` uint8 samples
-in C order (rows top-first), or ``null`` while it has not been written.
+in C order (rows top-first), or ``null`` while it has not been written. Optional keys:
+``depth`` (per slab ``null`` or the sha256 of its disparity and confidence float32 bytes, C
+order, the sha256 of the checksum table it was computed from, and its disparity range) and
+``mipmap`` (its levels: uv and st level, the level's slabs and per-slab sha256, plus the
+digests of the images it was built from; a stale mipmap is ignored). Stores without them
+(older ones) open with no depth and no mipmap.
 
 Sample layout and conventions are those of :mod:`lightslab.lightfield._slab`:
 ``samples[k][iv, iu, row, col, channel]``, RGB.
@@ -45,6 +59,8 @@ import zarr
 from numpy.typing import NDArray
 from zarr.codecs import ZstdCodec
 
+from ._depthchannel import SlabDepth
+from ._errors import LightslabError
 from ._lightfield import LightField
 from ._quad import GeometryError
 from ._slab import LightSlab
@@ -64,7 +80,7 @@ def _write_all_chunks() -> Any:
     return zarr.config.set({"array.write_empty_chunks": True})
 
 
-class StoreError(ValueError):
+class StoreError(LightslabError, ValueError):
     """A store that cannot be used as asked; the message names the store (and image)."""
 
 
@@ -353,6 +369,7 @@ class LightFieldStore:
         with _write_all_chunks():
             self.array(k)[iv, iu] = a
         self._manifest["checksums"][k][iv][iu] = image_checksum(a)
+        self._invalidate_derived(k)
         self._dirty = True
         if flush:
             self.flush()
@@ -375,6 +392,7 @@ class LightFieldStore:
         with _write_all_chunks():
             self.array(k)[iv] = a
         self._manifest["checksums"][k][iv] = [image_checksum(img) for img in a]
+        self._invalidate_derived(k)
         self._dirty = True
         if flush:
             self.flush()
@@ -483,18 +501,250 @@ class LightFieldStore:
                         self._verify_image(k, iv, iu, data[iv, iu])
         return data
 
-    def to_lightfield(self, verify: bool = True, allow_missing: bool = False) -> LightField:
-        """Load everything into memory as a :class:`LightField` (numpy samples)."""
+    def to_lightfield(
+        self, verify: bool = True, allow_missing: bool = False, depth: bool = True
+    ) -> LightField:
+        """Load everything into memory as a :class:`LightField` (numpy samples), with the
+        depth channel unless ``depth=False`` (a corrupt depth then cannot stop a re-run of
+        ``lightslab depth``)."""
         samples = [
             self.read_slab(k, verify=verify, allow_missing=allow_missing)
             for k in range(len(self.slabs))
         ]
-        return LightField(
+        lf = LightField(
             slabs=list(self.slabs),
             samples=samples,
             metadata=self.metadata,
             background_rgb=self.background_rgb,
+            depth=self.read_all_depth(verify=verify) if depth else None,
         )
+        # where it came from: lightslab.viewer's mipmap=True looks for a stored mipmap here
+        lf.__dict__["_store_path"] = self.path
+        return lf
+
+    # -- depth channel (optional, per slab) ------------------------------------------------
+    def _images_digest(self, k: int) -> str:
+        """sha256 of slab ``k``'s image checksum table: what derived data was computed from."""
+        return hashlib.sha256(json.dumps(self._manifest["checksums"][k]).encode()).hexdigest()
+
+    def _depth_table(self) -> list[Any]:
+        table = self._manifest.get("depth")
+        if not isinstance(table, list) or len(table) != len(self.slabs):
+            table = [None] * len(self.slabs)
+        return table
+
+    def depth_dir(self, k: int) -> Path:
+        """Folder of slab ``k``'s depth arrays (``disparity``, ``confidence``)."""
+        return self.path / f"depth{k}"
+
+    def has_depth(self, k: int | None = None) -> bool:
+        """Whether slab ``k`` (or, with None, any slab) has a current depth channel."""
+        table = self._depth_table()
+        if k is None:
+            return any(e is not None for e in table)
+        self._check_slab(k)
+        return table[k] is not None
+
+    def write_depth(self, k: int, depth: SlabDepth) -> None:
+        """Store slab ``k``'s depth (float32 disparity and confidence, ``(NV, NU, NT, NS)``).
+
+        Crash safe: the arrays are written under a temporary name, the old entry is dropped
+        from the manifest, the folder renamed into place, then the new entry (checksums of
+        both arrays and of the images it was computed from) recorded. An interrupted write
+        leaves the old depth, no depth, or the new depth; never a half-written one.
+        """
+        if self.mode != "r+":
+            raise StoreError(f"{self.path}: opened read-only; cannot write depth")
+        self._check_slab(k)
+        if not isinstance(depth, SlabDepth):
+            raise StoreError(f"{self.path}: depth of slab {k} must be a SlabDepth")
+        want = self.slabs[k].shape
+        disp = np.ascontiguousarray(depth.disparity, dtype=np.float32)
+        conf = np.ascontiguousarray(depth.confidence, dtype=np.float32)
+        if disp.shape != want:
+            raise StoreError(
+                f"{self.path}: depth of slab {k} has shape {disp.shape}, expected {want} "
+                "(NV, NU, NT, NS)"
+            )
+        nt, ns = want[2:]
+        for stale in self.path.glob(f".depth{k}.tmp-*"):  # left by a killed write
+            shutil.rmtree(stale, ignore_errors=True)
+        tmp = self.path / f".depth{k}.tmp-{os.getpid()}"
+        group = zarr.open_group(tmp, mode="w", zarr_format=3)
+        for name, arr in (("disparity", disp), ("confidence", conf)):
+            a = group.create_array(
+                name,
+                shape=want,
+                chunks=(1, 1, nt, ns),
+                dtype="float32",
+                fill_value=0.0,
+                compressors=[ZstdCodec(level=3)],
+                dimension_names=("iv", "iu", "row", "col"),
+                config={"write_empty_chunks": True},  # every chunk on disk: checkable
+            )
+            with _write_all_chunks():
+                a[...] = arr
+        table = self._depth_table()
+        table[k] = None
+        self._manifest["depth"] = table
+        self._dirty = True
+        self.flush()
+        final = self.depth_dir(k)
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+        table[k] = {
+            "disparity_sha256": hashlib.sha256(disp.tobytes()).hexdigest(),
+            "confidence_sha256": hashlib.sha256(conf.tobytes()).hexdigest(),
+            "images_sha256": self._images_digest(k),
+            "disparity_range": [float(np.nanmin(disp)), float(np.nanmax(disp))]
+            if disp.size
+            else [0.0, 0.0],
+        }
+        self._dirty = True
+        self.flush()
+
+    def read_depth(self, k: int, verify: bool = True) -> SlabDepth | None:
+        """Slab ``k``'s depth, or None when it has none; checked against its checksums."""
+        self._check_slab(k)
+        entry = self._depth_table()[k]
+        if entry is None:
+            return None
+        folder = self.depth_dir(k)
+        out = []
+        for name in ("disparity", "confidence"):
+            try:
+                arr = np.asarray(zarr.open_array(folder / name, mode="r")[...], dtype=np.float32)
+            except Exception as exc:  # zarr raises several kinds
+                raise StoreError(
+                    f"{self.path}: {name} of slab {k}'s depth ({folder / name}) cannot be read "
+                    f"({exc}); run `lightslab depth` again"
+                ) from exc
+            if arr.shape != self.slabs[k].shape or (
+                verify and hashlib.sha256(arr.tobytes()).hexdigest() != entry[f"{name}_sha256"]
+            ):
+                raise StoreError(
+                    f"{self.path}: {name} of slab {k}'s depth fails its checksum (corrupt: "
+                    f"{folder / name}); run `lightslab depth` again"
+                )
+            out.append(arr)
+        return SlabDepth(out[0], out[1])
+
+    def read_all_depth(self, verify: bool = True) -> list[SlabDepth | None] | None:
+        """Every slab's depth (None entries where a slab has none), or None without any."""
+        if not self.has_depth():
+            return None
+        return [self.read_depth(k, verify) for k in range(len(self.slabs))]
+
+    def _invalidate_derived(self, k: int) -> None:
+        # New images make slab k's depth and the mipmap stale: drop their entries (their
+        # folders are replaced by the next write).
+        table = self._manifest.get("depth")
+        if isinstance(table, list) and k < len(table) and table[k] is not None:
+            table[k] = None
+            self._dirty = True
+        if self._manifest.get("mipmap") is not None:
+            self._manifest["mipmap"] = None
+            self._dirty = True
+
+    # -- mipmap (optional, built by lightslab.viewer.build_mipmap) -------------------------
+    @property
+    def mipmap_dir(self) -> Path:
+        return self.path / "mipmap"
+
+    def mipmap_levels(self) -> list[tuple[int, int, list[LightSlab]]] | None:
+        """``(uv_level, st_level, slabs)`` of every stored mipmap level, or None (no mipmap,
+        or one computed from images that have since been rewritten)."""
+        entry = self._manifest.get("mipmap")
+        if not isinstance(entry, dict):
+            return None
+        digests = [self._images_digest(k) for k in range(len(self.slabs))]
+        if entry.get("images_sha256") != digests:
+            return None
+        try:
+            return [
+                (int(lv["uv"]), int(lv["st"]), [LightSlab.from_dict(d) for d in lv["slabs"]])
+                for lv in entry["levels"]
+            ]
+        except (GeometryError, KeyError, TypeError, ValueError) as exc:
+            raise StoreError(f"{self.path}: bad mipmap table in the manifest ({exc})") from exc
+
+    @property
+    def mipmap_attrs(self) -> dict[str, Any]:
+        entry = self._manifest.get("mipmap")
+        return dict(entry.get("attrs", {})) if isinstance(entry, dict) else {}
+
+    def write_mipmap(
+        self,
+        levels: Sequence[tuple[int, int, Sequence[LightSlab], Sequence[NDArray[np.uint8]]]],
+        attrs: dict[str, Any] | None = None,
+    ) -> None:
+        """Store mipmap levels ``(uv_level, st_level, slabs, samples)`` (one uint8
+        ``(NV', NU', NT', NS', 3)`` array per slab) under ``mipmap/``, crash safe like
+        :meth:`write_depth` (temporary folder, renamed into place, then the manifest)."""
+        if self.mode != "r+":
+            raise StoreError(f"{self.path}: opened read-only; cannot write a mipmap")
+        for stale in self.path.glob(".mipmap.tmp-*"):  # left by a killed write
+            shutil.rmtree(stale, ignore_errors=True)
+        tmp = self.path / f".mipmap.tmp-{os.getpid()}"
+        group = zarr.open_group(tmp, mode="w", zarr_format=3)
+        table = []
+        for a, b, slabs, samples in levels:
+            sums = []
+            for k, (slab, arr) in enumerate(zip(slabs, samples, strict=True)):
+                data = np.ascontiguousarray(arr, dtype=np.uint8)
+                if data.shape != (*slab.shape, 3):
+                    raise StoreError(
+                        f"{self.path}: mipmap level (uv {a}, st {b}) slab {k} has shape "
+                        f"{data.shape}, expected {(*slab.shape, 3)}"
+                    )
+                nt, ns = slab.shape[2:]
+                z = group.create_array(
+                    f"uv{a}_st{b}_slab{k}",
+                    shape=data.shape,
+                    chunks=(1, 1, nt, ns, 3),
+                    dtype="uint8",
+                    fill_value=0,
+                    compressors=[ZstdCodec(level=1)],
+                    config={"write_empty_chunks": True},
+                )
+                with _write_all_chunks():
+                    z[...] = data
+                sums.append(hashlib.sha256(data.tobytes()).hexdigest())
+            table.append({"uv": int(a), "st": int(b), "slabs": [s.to_dict() for s in slabs],
+                          "sha256": sums})
+        self._manifest["mipmap"] = None
+        self._dirty = True
+        self.flush()
+        if self.mipmap_dir.exists():
+            shutil.rmtree(self.mipmap_dir)
+        os.replace(tmp, self.mipmap_dir)
+        self._manifest["mipmap"] = {
+            "levels": table,
+            "attrs": json.loads(json.dumps(attrs or {})),
+            "images_sha256": [self._images_digest(k) for k in range(len(self.slabs))],
+        }
+        self._dirty = True
+        self.flush()
+
+    def read_mipmap_level(self, a: int, b: int, verify: bool = True) -> list[NDArray[np.uint8]]:
+        """The samples of mipmap level (uv ``a``, st ``b``), one array per slab, checked."""
+        entry = self._manifest.get("mipmap")
+        levels = entry.get("levels", []) if isinstance(entry, dict) else []
+        match = [lv for lv in levels if lv.get("uv") == a and lv.get("st") == b]
+        if not match:
+            raise StoreError(f"{self.path}: no mipmap level (uv {a}, st {b})")
+        out = []
+        for k, want in enumerate(match[0]["sha256"]):
+            p = self.mipmap_dir / f"uv{a}_st{b}_slab{k}"
+            try:
+                data = np.asarray(zarr.open_array(p, mode="r")[...], dtype=np.uint8)
+            except Exception as exc:  # zarr raises several kinds
+                raise StoreError(f"{self.path}: mipmap array {p} cannot be read ({exc})") from exc
+            if verify and hashlib.sha256(data.tobytes()).hexdigest() != want:
+                raise StoreError(f"{self.path}: mipmap array {p} fails its checksum (corrupt)")
+            out.append(data)
+        return out
 
     def disk_bytes(self) -> int:
         """Bytes the store occupies on disk (all files)."""
@@ -531,4 +781,7 @@ def save_lightfield(
                     row = row[..., :3]  # RGBA in memory: the store keeps RGB
                 store.write_row(k, iv, np.ascontiguousarray(row), flush=False)
                 advance(slab.shape[1])
+        for k, d in enumerate(lf.depth or []):
+            if d is not None:
+                store.write_depth(k, d)
     return store

@@ -1,108 +1,83 @@
-"""Rig, scene and recipe files: pydantic models loaded from YAML.
+"""Scene and recipe files (and the rig file's schema, re-exported from the core): pydantic
+models loaded from YAML through :func:`lightslab.lightfield.load_yaml_model`.
 
 Units and frames
 ----------------
 * YAML lengths are in **millimetres** (``*_mm``), angles in **degrees** (``*_deg``). The
-  MJCF generator converts to MuJoCo's SI units (metres, radians); the light-field layer
-  (slabs, :class:`~lightslab.lightfield.PinholeCamera` translations) stays in mm.
+  MJCF generator converts to MuJoCo's SI units (metres, radians) privately; the
+  light-field layer (slabs, :class:`~lightslab.lightfield.PinholeCamera` translations)
+  stays in mm.
 * **World frame** (MuJoCo's): z up; the turntable axis is the world z axis and the object
   centre is the world origin. The gantry plane is the vertical plane
   ``y = -standoff_mm``: gantry joint ``x`` moves the carriage along world +x, gantry joint
   ``y`` moves it *up* (world +z). At pan = tilt = 0 the camera looks along world +y at the
   object, image right = world +x, image down = world -z.
-* Errors name the file and, where the YAML has one, the line (``file:line: message``).
+* Errors (:class:`ConfigError`, or the core's ``RigFileError`` for rig files) name the
+  file, line and column (``file:line:column: field: message``); unknown keys anywhere are
+  errors at their line.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from lightslab.lightfield import (
+    CameraIntrinsics,
+    FieldError,
+    GantryConfig,
+    JointSpeeds,
+    RigFile,
+    load_rig_file,
+    load_yaml_model,
+    parse_yaml_model,
+)
 
-class ConfigError(ValueError):
-    """A rig/scene/recipe file that cannot be used; the message says ``file:line``."""
+from ._effects import EffectConfig, effect_problems
+from ._errors import ConfigError
+
+__all__ = [
+    "SIZE_VALUES",
+    "AimSpec",
+    "CalibrationSpec",
+    "CameraIntrinsics",
+    "CameraSpec",
+    "ConfigError",
+    "EffectConfig",
+    "GantryConfig",
+    "JointSpeeds",
+    "LightConfig",
+    "ObjectConfig",
+    "ObjectKind",
+    "Recipe",
+    "RecipeConfig",
+    "ReprojectionFilter",
+    "ReprojectionSpec",
+    "RigConfig",
+    "SceneConfig",
+    "SettleSpec",
+    "SlabPlacement",
+    "SlabSpec",
+    "TextureConfig",
+    "TextureKind",
+    "load_recipe",
+    "load_rig",
+    "load_scene",
+    "resolve_recipe_paths",
+]
+
+#: The rig file (all sections: ``gantry``, ``camera``, ``devices``); one schema for every
+#: reader, defined in the core (:class:`lightslab.lightfield.RigFile`).
+RigConfig = RigFile
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-# -- rig ---------------------------------------------------------------------------------
-class JointSpeeds(_Strict):
-    """Slew speeds of the kinematic motion profile (and the servo's velocity ceiling)."""
-
-    x_mm_s: float = Field(default=200.0, gt=0)
-    y_mm_s: float = Field(default=200.0, gt=0)
-    pan_deg_s: float = Field(default=90.0, gt=0)
-    tilt_deg_s: float = Field(default=90.0, gt=0)
-    turntable_deg_s: float = Field(default=45.0, gt=0)
-
-
-class GantryConfig(_Strict):
-    """Geometry of the planar gantry plus pan/tilt head (paper fig. 9).
-
-    ``cop_offset_mm`` is the centre of projection's offset from the intersection of the pan
-    and tilt axes, in the tilt body's frame (x right, y forward along the optical axis, z
-    up at pan = tilt = 0). ``pan_axis_tilt_deg`` and ``tilt_axis_tilt_deg`` tip those axes
-    away from nominal (rotations about world x then y, and about the camera's forward then
-    up axis); ``camera_rotation_deg`` is the camera's mounting rotation in the tilt body
-    (xyz Euler, degrees). All zero = the ideal rig of the paper.
-    """
-
-    standoff_mm: float = Field(default=500.0, gt=0)
-    x_travel_mm: tuple[float, float] = (-500.0, 500.0)
-    y_travel_mm: tuple[float, float] = (-250.0, 250.0)
-    pan_range_deg: tuple[float, float] = (-80.0, 80.0)
-    tilt_range_deg: tuple[float, float] = (-60.0, 60.0)
-    turntable_range_deg: tuple[float, float] = (-400.0, 400.0)
-    cop_offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    pan_axis_tilt_deg: tuple[float, float] = (0.0, 0.0)
-    tilt_axis_tilt_deg: tuple[float, float] = (0.0, 0.0)
-    camera_rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    speed: JointSpeeds = JointSpeeds()
-    #: Moving masses (kg) and rotor inertias, used only by the ``servo_dynamics`` effect.
-    carriage_mass_kg: float = Field(default=2.0, gt=0)
-    head_mass_kg: float = Field(default=0.5, gt=0)
-
-    @field_validator("x_travel_mm", "y_travel_mm", "pan_range_deg", "tilt_range_deg",
-                     "turntable_range_deg")
-    @classmethod
-    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if not v[0] < v[1]:
-            raise ValueError(f"range must be [low, high] with low < high, got {list(v)}")
-        return v
-
-
-class CameraIntrinsics(_Strict):
-    """Pinhole intrinsics in OpenCV's convention: pixel (0, 0) is the centre of the
-    top-left pixel; ``cx = (width - 1) / 2`` is the image centre. Defaults to the centre."""
-
-    width: int = Field(default=256, ge=8, le=8192)
-    height: int = Field(default=256, ge=8, le=8192)
-    fx: float = Field(default=300.0, gt=0)
-    fy: float = Field(default=300.0, gt=0)
-    cx: float | None = None
-    cy: float | None = None
-
-    @property
-    def cx_px(self) -> float:
-        return (self.width - 1) / 2.0 if self.cx is None else self.cx
-
-    @property
-    def cy_px(self) -> float:
-        return (self.height - 1) / 2.0 if self.cy is None else self.cy
-
-
-class RigConfig(BaseModel):
-    """``configs/rigs/*.yaml``. Unknown top-level keys (e.g. the drivers' ``devices:``)
-    are ignored; inside ``gantry``/``camera`` every key is checked."""
-
-    model_config = ConfigDict(extra="ignore", frozen=True)
-    gantry: GantryConfig = GantryConfig()
-    camera: CameraIntrinsics = CameraIntrinsics()
 
 
 # -- scene -------------------------------------------------------------------------------
@@ -124,6 +99,9 @@ class TextureConfig(_Strict):
 
 
 ObjectKind = Literal["box", "sphere", "cylinder", "capsule", "ellipsoid", "card", "mesh", "board"]
+#: How many ``size_mm`` values each kind reads (MuJoCo's geom sizes; 0: the mesh's own).
+SIZE_VALUES: dict[str, int] = {"box": 3, "sphere": 1, "cylinder": 2, "capsule": 2,
+                               "ellipsoid": 3, "card": 2, "board": 2, "mesh": 0}
 
 
 class ObjectConfig(_Strict):
@@ -158,6 +136,28 @@ class ObjectConfig(_Strict):
     board: dict[str, Any] | None = None
     board_yaml: str | None = None
 
+    @model_validator(mode="after")
+    def _sizes(self) -> ObjectConfig:
+        need = SIZE_VALUES[self.kind]
+        if need and len(self.size_mm) < need:
+            raise FieldError((("size_mm",), f"kind {self.kind} needs {need} size_mm values, "
+                              f"got {len(self.size_mm)}"))
+        if any(not s > 0 for s in self.size_mm[:need or None]):
+            raise FieldError((("size_mm",), f"sizes must be positive, got {list(self.size_mm)}"))
+        if self.kind == "mesh" and not self.mesh_path:
+            raise FieldError((("kind",), "kind mesh needs mesh_path"))
+        if self.board is not None:
+            from lightslab.calibration import BoardSpec
+
+            kw = dict(self.board)
+            if "squares" in kw:
+                kw["squares"] = tuple(kw["squares"])
+            try:
+                BoardSpec(**kw)
+            except (TypeError, ValueError) as exc:
+                raise FieldError((("board",), f"bad board keywords ({exc})")) from None
+        return self
+
 
 class LightConfig(_Strict):
     """A spotlight on the light hub (turntable frame, so it rotates with the object, paper
@@ -182,13 +182,12 @@ class SlabPlacement(_Strict):
     st_size_mm: tuple[float, float] = (250.0, 250.0)
     st_centre_mm: tuple[float, float] = (0.0, 0.0)  # (x, z) of the st centre
 
-
-class EffectConfig(BaseModel):
-    """One entry of ``effects:``; ``name`` picks the stage, other keys are its parameters
-    (checked by the stage's own model)."""
-
-    model_config = ConfigDict(extra="allow", frozen=True)
-    name: str
+    @field_validator("st_size_mm")
+    @classmethod
+    def _positive_st(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not (v[0] > 0 and v[1] > 0):
+            raise ValueError(f"st size must be positive, got {list(v)}")
+        return v
 
 
 class SceneConfig(_Strict):
@@ -208,104 +207,226 @@ class SceneConfig(_Strict):
     effects: list[EffectConfig] = Field(default_factory=list)
     seed: int = 0
 
-
-class RecipeConfig(BaseModel):
-    """``configs/recipes/*.yaml``: a scan recipe. ``render-slab --recipe`` uses its slab
-    placement, sample counts and turntable orientations (one slab per orientation)."""
-
-    model_config = ConfigDict(extra="ignore", frozen=True)
-    uv_samples: tuple[int, int] = (16, 16)
-    st_samples: tuple[int, int] = (256, 256)
-    slab: SlabPlacement | None = None
-    turntable_deg: list[float] = Field(default_factory=lambda: [0.0])
-
-
-# -- loading -----------------------------------------------------------------------------
-def _node_line(node: yaml.Node | None, loc: tuple[int | str, ...]) -> int | None:
-    """1-based line of the YAML node at pydantic's error location ``loc``."""
-    line = node.start_mark.line + 1 if node is not None else None
-    for key in loc:
-        if isinstance(node, yaml.MappingNode):
-            nxt = None
-            for k, v in node.value:
-                if k.value == key:
-                    nxt = v
-                    line = k.start_mark.line + 1
-                    break
-            node = nxt
-        elif isinstance(node, yaml.SequenceNode) and isinstance(key, int):
-            node = node.value[key] if key < len(node.value) else None
-            if node is not None:
-                line = node.start_mark.line + 1
-        else:
-            break
-        if node is None:
-            break
-        line = node.start_mark.line + 1
-    return line
+    @field_validator("effects")
+    @classmethod
+    def _effects_known(cls, v: list[EffectConfig]) -> list[EffectConfig]:
+        # Each stage's own model checks its parameters now, so a typo fails at load time
+        # at its line.
+        problems = effect_problems(v)
+        if problems:
+            raise FieldError(*problems)
+        return v
 
 
-def read_yaml(path: str | Path) -> tuple[Any, yaml.Node | None]:
-    """Parsed YAML and its node tree (for line numbers); errors say ``file:line``."""
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{p}: no such file") from exc
-    try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        line = exc.problem_mark.line + 1 if exc.problem_mark else 0
-        raise ConfigError(f"{p}:{line}: not valid YAML ({exc.problem})") from exc
-    return ({} if data is None else data), node
+# -- recipe --------------------------------------------------------------------------------
+#: Filters of the keystone reprojection (``lightslab.calibration.FILTERS``).
+ReprojectionFilter = Literal["nearest", "bilinear", "bicubic", "lanczos4", "area"]
 
 
-def validate_yaml[M: BaseModel](model: type[M], data: Any, node: yaml.Node | None,
-                                source: str) -> M:
-    """``model.model_validate(data)`` with errors as ``source:line: field: message``."""
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        lines = []
-        for err in exc.errors():
-            loc = tuple(err["loc"])
-            line = _node_line(node, loc)
-            where = f"{source}:{line}" if line else source
-            field = ".".join(str(k) for k in loc) or "(top level)"
-            lines.append(f"{where}: {field}: {err['msg']}")
-        raise ConfigError("\n".join(lines)) from exc
+class SlabSpec(SlabPlacement):
+    """Slab placement (mm). uv: carriage travel from home; st: through the object centre.
+
+    A recipe's placement always has both uv ranges (default 800 x 400 mm about home),
+    where a scene's may leave them to the rig's full travel."""
+
+    uv_x_mm: tuple[float, float] = Field(default=(-400.0, 400.0),
+                                         description="carriage x travel of the uv samples (mm)")
+    uv_y_mm: tuple[float, float] = Field(default=(-200.0, 200.0),
+                                         description="carriage y travel (up) of the uv samples (mm)")
+    st_size_mm: tuple[float, float] = Field(default=(250.0, 250.0),
+                                            description="width, height of the st plane (mm)")
+    st_centre_mm: tuple[float, float] = Field(
+        default=(0.0, 0.0), description="(x, up) offset of the st centre from the object centre")
+
+    @field_validator("uv_x_mm", "uv_y_mm")
+    @classmethod
+    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not v[0] <= v[1]:
+            raise ValueError(f"range must be [low, high] with low <= high, got {list(v)}")
+        return v
 
 
-def load_rig(path: str | Path) -> RigConfig:
-    data, node = read_yaml(path)
-    return validate_yaml(RigConfig, data, node, str(path))
+class AimSpec(_Strict):
+    """``object_centre``: pan/tilt point the optical axis at ``target_mm`` (world frame)
+    from every uv sample, as the paper's gantry does; ``fixed``: pan = tilt = 0 (a camera
+    that looks straight at the plane; keystone reprojection still applies)."""
+
+    policy: Literal["object_centre", "fixed"] = Field(
+        default="object_centre", description="object_centre: aim pan/tilt at target_mm; fixed: 0, 0")
+    target_mm: tuple[float, float, float] = Field(
+        default=(0.0, 0.0, 0.0), description="aim point, world frame (mm)")
+
+
+class CameraSpec(_Strict):
+    """Capture settings sent to the camera before the scan."""
+
+    exposure_s: float = Field(default=0.01, gt=0, le=10, description="exposure time (s)")
+    gain_db: float = Field(default=0.0, ge=0, le=48, description="analogue gain (dB)")
+    timeout_s: float = Field(default=5.0, gt=0, description="one capture, wall time")
+
+
+class SettleSpec(_Strict):
+    """After a move: each joint read back within its tolerance of the target (the rig
+    file's, or these when given: mm for x/y, degrees for the rotary joints), then
+    ``dwell_s`` (simulated time on a sim rig) before the exposure starts."""
+
+    dwell_s: float = Field(default=0.0, ge=0, le=60,
+                           description="wait after settling, before the exposure (s)")
+    timeout_s: float = Field(default=30.0, gt=0, description="one move, wall time")
+    tolerance_mm: float | None = Field(default=None, gt=0,
+                                       description="x/y read-back tolerance (mm); default: rig file")
+    tolerance_deg: float | None = Field(default=None, gt=0,
+                                        description="rotary read-back tolerance (deg); default: rig file")
+
+
+class ReprojectionSpec(_Strict):
+    """Keystone reprojection of each capture onto the st grid (paper section 3.2)."""
+
+    filter: ReprojectionFilter = Field(
+        default="area", description="nearest, bilinear, bicubic, lanczos4 or area")
+    workers: int = Field(default=2, ge=1, le=32, description="worker threads overlapping motion")
+
+
+class CalibrationSpec(_Strict):
+    """Section of a ``kind: calibration`` recipe: the board, the pose sets, the lens model.
+
+    The lens set (planned from the rig's camera as a pinhole guess, or ``lens_poses`` from
+    ``lightslab calibrate plan --lens``), the lens fit, then the gantry set (planned with
+    the fitted lens, or ``gantry_poses``) and the gantry fit.
+    ``lens``: an existing ``.cameramodel`` skips the lens set. Paths are relative to the
+    recipe file; lengths in mm."""
+
+    board: str = Field(description="board.yaml of the board on the turntable")
+    lens: str | None = Field(default=None, description="a fitted .cameramodel: no lens set")
+    lens_poses: str | None = Field(default=None, description="lens pose file (calibrate plan --lens)")
+    n_lens_poses: int = Field(default=30, ge=6, le=500, description="lens poses to plan")
+    lens_model: str = Field(default="opencv8", description="mrcal model: opencv8, splined, ...")
+    gantry_poses: str | None = Field(default=None, description="gantry pose file (calibrate plan)")
+    n_gantry_poses: int = Field(default=30, ge=8, le=500, description="gantry poses to plan")
+    x_travel_mm: tuple[float, float] = Field(default=(-400.0, 400.0),
+                                             description="carriage x range of the poses (mm)")
+    y_travel_mm: tuple[float, float] = Field(default=(-200.0, 200.0),
+                                             description="carriage y range of the poses (mm)")
+    seed: int = Field(default=0, description="pose planner seed")
+
+
+class Recipe(_Strict):
+    """A scan recipe (see the module docstring for units and frames)."""
+
+    kind: Literal["light_field", "calibration"] = Field(
+        default="light_field", description="light_field: a scan into a store; calibration: "
+        "board poses, then the lens and gantry fits")
+    name: str = Field(default="scan", pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", max_length=64,
+                      description="short name: part of the scan id and the default output")
+    description: str = Field(default="", description="free text")
+    uv_samples: tuple[int, int] = Field(default=(16, 16), description="NU, NV camera positions")
+    st_samples: tuple[int, int] = Field(default=(256, 256), description="NS, NT st samples")
+    turntable_deg: list[float] = Field(
+        default_factory=lambda: [0.0, 90.0, 180.0, 270.0], min_length=1, max_length=64,
+        description="object orientations, one slab each")
+    slab: SlabSpec = SlabSpec()
+    aim: AimSpec = AimSpec()
+    camera: CameraSpec = CameraSpec()
+    settle: SettleSpec = SettleSpec()
+    reprojection: ReprojectionSpec = ReprojectionSpec()
+    order: Literal["serpentine", "raster"] = Field(
+        default="serpentine", description="serpentine: alternate directions row by row")
+    output: str = Field(default="{name}-{id}.lf", description=(
+        "store path; {name} and {id} are replaced; relative paths are under the daemon's "
+        "STATE_DIR/scans"))
+    scene: str | None = Field(default=None, description=(
+        "simulated rigs: the scene the twins show (relative to the recipe file)"))
+    keep_raw: bool = Field(default=True, description="keep raw captures with sidecars")
+    calibration: CalibrationSpec | None = Field(default=None, description="kind: calibration")
+
+    @model_validator(mode="after")
+    def _kind(self) -> Recipe:
+        if self.kind == "calibration" and self.calibration is None:
+            raise ValueError("kind: calibration needs a calibration: section (board: ...)")
+        if self.kind == "light_field" and self.calibration is not None:
+            raise ValueError("a calibration: section needs kind: calibration")
+        return self
+
+    @field_validator("uv_samples")
+    @classmethod
+    def _uv(cls, v: tuple[int, int]) -> tuple[int, int]:
+        if not (1 <= v[0] <= 1024 and 1 <= v[1] <= 1024):
+            raise ValueError(f"uv samples must be 1..1024 each, got {list(v)}")
+        return v
+
+    @field_validator("st_samples")
+    @classmethod
+    def _st(cls, v: tuple[int, int]) -> tuple[int, int]:
+        if not (2 <= v[0] <= 8192 and 2 <= v[1] <= 8192):
+            raise ValueError(f"st samples must be 2..8192 each, got {list(v)}")
+        return v
+
+    @property
+    def n_images(self) -> int:
+        return len(self.turntable_deg) * self.uv_samples[0] * self.uv_samples[1]
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(json.loads(self.model_dump_json()), sort_keys=False)
+
+    @classmethod
+    def from_yaml(cls, text: str, source: str = "<recipe>") -> Recipe:
+        """A recipe from YAML text (errors: :class:`ConfigError` naming ``source``)."""
+        return parse_yaml_model(text, cls, source, error=ConfigError)
+
+    def digest(self) -> str:
+        """sha256 of the canonical JSON form: the journal's recipe hash."""
+        return hashlib.sha256(
+            json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+
+#: The recipe as ``sim render-slab --recipe`` reads it: the same schema as the daemon's.
+RecipeConfig = Recipe
+
+
+# -- loading -------------------------------------------------------------------------------
+def load_rig(path: str | Path) -> RigFile:
+    """The rig file at ``path``, every section checked (errors: ``RigFileError``)."""
+    return load_rig_file(path)
+
+
+def _here(base: Path, p: str | None) -> str | None:
+    return p if p is None or Path(p).is_absolute() else str((base / p).resolve())
 
 
 def load_scene(path: str | Path) -> SceneConfig:
-    data, node = read_yaml(path)
-    scene = validate_yaml(SceneConfig, data, node, str(path))
-    # Relative texture/mesh paths are relative to the scene file.
+    """The scene at ``path``; relative texture, mesh and board paths are made relative to
+    the scene file."""
+    scene = load_yaml_model(path, SceneConfig, error=ConfigError)
     base = Path(path).resolve().parent
     objects = []
     for obj in scene.objects:
         upd: dict[str, Any] = {}
-        if obj.mesh_path is not None and not Path(obj.mesh_path).is_absolute():
-            upd["mesh_path"] = str(base / obj.mesh_path)
-        if obj.board_yaml is not None and not Path(obj.board_yaml).is_absolute():
-            upd["board_yaml"] = str(base / obj.board_yaml)
+        if obj.mesh_path is not None:
+            upd["mesh_path"] = _here(base, obj.mesh_path)
+        if obj.board_yaml is not None:
+            upd["board_yaml"] = _here(base, obj.board_yaml)
         tex = obj.texture
-        if tex is not None and tex.path and not Path(tex.path).is_absolute():
-            upd["texture"] = tex.model_copy(update={"path": str(base / tex.path)})
+        if tex is not None and tex.path:
+            upd["texture"] = tex.model_copy(update={"path": _here(base, tex.path)})
         objects.append(obj.model_copy(update=upd) if upd else obj)
-    scene = scene.model_copy(update={"objects": objects})
-    # Effect parameters are checked now, so a typo fails at load time with its line.
-    from ._effects import check_effects
-
-    check_effects(scene, node, str(path))
-    return scene
+    return scene.model_copy(update={"objects": objects})
 
 
-def load_recipe(path: str | Path) -> RecipeConfig:
-    data, node = read_yaml(path)
-    return validate_yaml(RecipeConfig, data, node, str(path))
+def resolve_recipe_paths(recipe: Recipe, base: Path) -> Recipe:
+    """``recipe`` with its relative paths (``scene``, the calibration files) made relative
+    to ``base`` (the recipe file's folder)."""
+    if recipe.scene is not None:
+        recipe = recipe.model_copy(update={"scene": _here(base, recipe.scene)})
+    c = recipe.calibration
+    if c is not None:
+        recipe = recipe.model_copy(update={"calibration": c.model_copy(update={
+            "board": _here(base, c.board), "lens": _here(base, c.lens),
+            "lens_poses": _here(base, c.lens_poses),
+            "gantry_poses": _here(base, c.gantry_poses)})})
+    return recipe
+
+
+def load_recipe(path: str | Path) -> Recipe:
+    """The recipe at ``path`` (the daemon's schema: an unknown key anywhere is an error at
+    its line); relative paths are made relative to the recipe file."""
+    recipe = load_yaml_model(path, Recipe, error=ConfigError)
+    return resolve_recipe_paths(recipe, Path(path).resolve().parent)

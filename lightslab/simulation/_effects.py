@@ -14,32 +14,40 @@ A frame is made as follows (:meth:`SimRig.render`):
 6. rounding to uint8.
 
 Joint-side stages: ``servo_dynamics`` (``setup``: actuator gains, dynamics on) and
-``backlash`` (``filter_output``: a dead band between motor and axis).
+``backlash`` (``filter_output``: a dead band between motor and axis; joint positions in mm
+for x/y, rad for the others, as ``SimRig``'s public joints).
 
 The rendered uint8 values are treated as linear (no gamma). Each stage's parameters are a
 pydantic model: unknown keys are an error naming the scene file and line.
+
+Effects depend only on what they act on (views, images, the MuJoCo model in ``setup``),
+never on the rig, so this module sits below the scene models and the rig.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-from ._config import ConfigError, SceneConfig, _node_line
+from lightslab.lightfield import F32, F64, FieldError
+
+from ._errors import ConfigError
 
 if TYPE_CHECKING:
-    import yaml
-
-    from ._rig import SimRig
-
-F32 = NDArray[np.float32]
-F64 = NDArray[np.float64]
+    import mujoco
 
 
 @dataclass(frozen=True)
@@ -72,8 +80,8 @@ class Effect(BaseModel):
     order: ClassVar[int] = 100
     uses_dynamics: ClassVar[bool] = False
 
-    def setup(self, rig: SimRig) -> None:
-        """Once, when the rig is built."""
+    def setup(self, model: mujoco.MjModel) -> None:
+        """Once, when the rig's MuJoCo model is built."""
 
     def time_samples(self) -> list[tuple[float, float]]:
         """``(dt_s, weight)`` instants over the exposure, relative to its start."""
@@ -96,6 +104,8 @@ class Effect(BaseModel):
         return img
 
     def filter_output(self, joint: str, motor: float, previous: float) -> float:
+        """The axis position for motor position ``motor`` (was ``previous``), both in the
+        joint's unit (mm for x/y, rad for pan/tilt/turntable)."""
         return motor
 
 
@@ -147,6 +157,16 @@ class LensDistortion(Effect):
                 f"unknown lens model {v!r} (opencv8 or an mrcal LENSMODEL_...)"
             ) from exc
         return v
+
+    @model_validator(mode="after")
+    def _coeff_count(self) -> LensDistortion:
+        import mrcal
+
+        n = mrcal.lensmodel_num_params(self.lensmodel) - 4
+        if len(self.coeffs) != n:
+            raise FieldError((("coeffs",), f"{self.lensmodel} needs {n} coeffs, got "
+                              f"{len(self.coeffs)}"))
+        return self
 
     @property
     def lensmodel(self) -> str:
@@ -369,10 +389,10 @@ class ServoDynamics(Effect):
     damping_angular: float = Field(default=0.2, ge=0)
     timestep_s: float = Field(default=0.001, gt=0, le=0.01)
 
-    def setup(self, rig: SimRig) -> None:
+    def setup(self, model: mujoco.MjModel) -> None:
         import mujoco
 
-        m = rig.model
+        m = model
         m.opt.timestep = self.timestep_s
         for name in ("x", "y", "pan", "tilt", "turntable"):
             linear = name in ("x", "y")
@@ -404,12 +424,13 @@ class Backlash(Effect):
             raise ValueError(f"unknown joints {bad}; use x, y, pan, tilt, turntable")
         return v
 
-    def width_si(self, joint: str) -> float:
+    def width_in_joint_unit(self, joint: str) -> float:
+        """The dead band of ``joint`` in its unit: mm for x/y, rad for the others."""
         w = self.width.get(joint, 0.0)
-        return w * 1e-3 if joint in ("x", "y") else math.radians(w)
+        return w if joint in ("x", "y") else math.radians(w)
 
     def filter_output(self, joint: str, motor: float, previous: float) -> float:
-        half = self.width_si(joint) / 2
+        half = self.width_in_joint_unit(joint) / 2
         return min(max(previous, motor - half), motor + half)
 
 
@@ -431,43 +452,59 @@ class Flicker(Effect):
         return max(s, 0.0)
 
 
+class EffectConfig(BaseModel):
+    """One entry of a scene's ``effects:``; ``name`` picks the stage, other keys are its
+    parameters (checked by the stage's own model, see :func:`effect_problems`)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    name: str
+
+
 def _make(entry: BaseModel) -> Effect:
     data: dict[str, Any] = entry.model_dump()
     cls = EFFECTS.get(data["name"])
     if cls is None:
-        raise ConfigError(f"unknown effect {data['name']!r}; known: {sorted(EFFECTS)}")
+        raise ConfigError(f"unknown effect {data['name']!r}; known: {', '.join(sorted(EFFECTS))}")
     return cls.model_validate(data)
 
 
-def check_effects(scene: SceneConfig, node: yaml.Node | None, source: str) -> None:
-    """Validate every listed effect's parameters; errors say ``source:line``."""
+def effect_problems(entries: Sequence[BaseModel]) -> list[tuple[tuple[str | int, ...], str, bool]]:
+    """``(loc, message, at_key)`` of every problem in a list of effect entries (``loc``
+    relative to the list; ``at_key``: an unknown key): unknown names, stages listed twice,
+    bad parameters."""
+    out: list[tuple[tuple[str | int, ...], str, bool]] = []
     seen: set[str] = set()
-    for i, entry in enumerate(scene.effects):
-        line = _node_line(node, ("effects", i))
-        where = f"{source}:{line}" if line else source
-        if entry.name in seen:
-            raise ConfigError(f"{where}: effect {entry.name!r} listed twice")
-        seen.add(entry.name)
+    for i, entry in enumerate(entries):
+        name = str(entry.model_dump().get("name"))
+        if name not in EFFECTS:
+            out.append(((i, "name"), f"unknown effect {name!r}; known: "
+                        f"{', '.join(sorted(EFFECTS))}", False))
+            continue
+        if name in seen:
+            out.append(((i, "name"), f"effect {name!r} listed twice", False))
+        seen.add(name)
         try:
             _make(entry)
-        except ConfigError as exc:
-            raise ConfigError(f"{where}: {exc}") from exc
         except ValidationError as exc:
-            msgs = []
             for err in exc.errors():
-                loc = ("effects", i, *err["loc"])
-                ln = _node_line(node, loc)
-                msgs.append(f"{source}:{ln}: effects.{i}.{'.'.join(map(str, err['loc']))}: "
-                            f"{err['msg']}")
-            raise ConfigError("\n".join(msgs)) from exc
+                cause = (err.get("ctx") or {}).get("error")
+                if isinstance(cause, FieldError):
+                    out += [((i, *err["loc"], *sub), m, k) for sub, m, k in cause.problems]
+                    continue
+                msg = err["msg"].removeprefix("Value error, ")
+                unknown = err["type"] == "extra_forbidden"
+                if unknown:
+                    msg = f"unknown parameter of effect {name!r}"
+                out.append(((i, *err["loc"]), msg, unknown))
+    return out
 
 
 class EffectStack:
     """The scene's effects, instantiated, with per-hook lists of the effects that
     implement each hook (so hooks no listed effect implements are never called)."""
 
-    def __init__(self, scene: SceneConfig) -> None:
-        self.effects: list[Effect] = sorted((_make(e) for e in scene.effects),
+    def __init__(self, entries: Iterable[BaseModel]) -> None:
+        self.effects: list[Effect] = sorted((_make(e) for e in entries),
                                             key=lambda e: type(e).order)
         self.by_hook: dict[str, list[Effect]] = {
             h: [e for e in self.effects if overrides(e, h)] for h in HOOKS

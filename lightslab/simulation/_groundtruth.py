@@ -21,16 +21,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from lightslab.lightfield import GeometryError, LightField, LightSlab, PinholeCamera, Quad
+from lightslab.lightfield import F64, U8, GeometryError, LightField, LightSlab, PinholeCamera, Quad
 
 from ._config import RecipeConfig, SlabPlacement
 from ._mjcf import DEG, rot_z
 from ._rig import SimRig, view_from_camera
-
-U8 = NDArray[np.uint8]
-F64 = NDArray[np.float64]
 
 
 def slab_for_rig(rig: SimRig, uv_samples: tuple[int, int] = (16, 16),
@@ -101,13 +97,9 @@ def sheared_camera(slab: LightSlab, uv: Sequence[float] | F64) -> PinholeCamera:
 
 def _store_module() -> Any:
     """The light-field store (``LightFieldStore``), public name first."""
-    from lightslab import lightfield
+    from lightslab import lightfield  # public: no reach into its private _store
 
-    if hasattr(lightfield, "LightFieldStore"):
-        return lightfield
-    from lightslab.lightfield import _store
-
-    return _store
+    return lightfield
 
 
 def _object_to_world(turntable_deg: float) -> F64:

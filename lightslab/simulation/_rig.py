@@ -2,24 +2,28 @@
 
 World API (for the drivers' protocol twins)
 -------------------------------------------
-``SimRig(scene, rig)`` with joints ``x``, ``y`` (gantry, metres), ``pan``, ``tilt``,
-``turntable`` (radians), all SI:
+``SimRig(scene, rig)`` with joints ``x``, ``y`` (gantry, **mm**), ``pan``, ``tilt``,
+``turntable`` (rad), the units of every public boundary (``joint_unit`` in
+:mod:`lightslab.lightfield`); MuJoCo's metres stay inside (converted where qpos and ctrl
+are written):
 
-* ``set_joint_targets({"x": 0.1, "pan": 0.2})``: command the motors; ``step(dt)`` then
+* ``set_joint_targets({"x": 100.0, "pan": 0.2})``: command the motors; ``step(dt)`` then
   moves them. Without ``servo_dynamics`` in the scene the motion is kinematic: each motor
   slews towards its target at the rig's speed (``gantry.speed``), joints are placed by
   ``mj_forward``. With it, ``mj_step`` integrates the position servos. ``backlash``
   (listed) puts a dead band between motor and axis.
 * ``set_joint_positions(...)``: place joints (and motors, targets) at once, kinematically.
-* ``joint_positions()``, ``joint_targets()``, ``joint_limits()``, ``is_moving()``,
-  ``settle()``, ``time_s`` (the rig's clock, s), ``effects.dynamic`` (servo dynamics on).
-* ``aim_at(point_world_mm)``: pan/tilt that centre a world point (numerically, so a
-  misaligned head is honoured), as the paper's acquisition points at the object centre.
+* ``joint_positions()``, ``joint_targets()``, ``joint_limits()`` (mm, rad),
+  ``is_moving()``, ``settle()``, ``time_s`` (the rig's clock, s), ``effects.dynamic`` (servo dynamics on).
+* ``aim_at(point_world_mm)``: ``(pan_rad, tilt_rad)`` that centre a world point
+  (numerically, so a misaligned head is honoured), as the paper's acquisition points at
+  the object centre.
 * ``render(camera="rig_cam" | PinholeCamera)``: (H, W, 3) uint8 RGB, rows top-first. A
   ``PinholeCamera`` is in the light-field convention: OpenCV frame, translations in
   **mm**. Listed effects apply (see ``_effects``).
-* ``camera_pose(unit="m")``: ``T_world_cam`` of the rig camera (OpenCV frame: x right,
-  y down, z forward), translation in metres (or ``"mm"``). ``rig_camera()``: the rig
+* ``camera_pose()``: ``T_world_cam`` of the rig camera (OpenCV frame: x right,
+  y down, z forward), translation in mm like every public pose (``unit="m"`` for MuJoCo's
+  metres). ``rig_camera()``: the rig
   camera as a ``PinholeCamera`` in mm. ``render_pinhole(ViewSpec)``: one ideal render.
 * ``board_pose(name)``: ``T_world_board`` (mm) of a calibration-board object.
 
@@ -46,10 +50,11 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from lightslab.lightfield import PinholeCamera
+from lightslab.lightfield import F64, U8, PinholeCamera
 
 from ._config import RigConfig, SceneConfig, load_rig, load_scene
 from ._effects import EffectStack, ViewSpec
+from ._errors import ConfigError
 from ._mjcf import (
     CV_FROM_MJ,
     DEG,
@@ -60,9 +65,6 @@ from ._mjcf import (
     build_mjcf,
     euler_xyz,
 )
-
-U8 = NDArray[np.uint8]
-F64 = NDArray[np.float64]
 
 DEFAULT_RIG = Path(__file__).resolve().parents[2] / "configs" / "rigs" / "sim.yaml"
 
@@ -115,11 +117,11 @@ class SimRig:
         try:
             self.model = mujoco.MjModel.from_xml_string(mj.xml, mj.assets)
         except ValueError as exc:
-            raise ValueError(
+            raise ConfigError(
                 f"scene {self.scene.name!r}: MuJoCo rejected the model: {exc}"
             ) from exc
         self.data = mujoco.MjData(self.model)
-        self.effects = EffectStack(self.scene)
+        self.effects = EffectStack(self.scene.effects)
         self.rng = np.random.default_rng(self.scene.seed)
         self.time_s = 0.0
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
@@ -127,10 +129,13 @@ class SimRig:
         self._jnt = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in JOINT_NAMES}
         self._qadr = {n: int(m.jnt_qposadr[j]) for n, j in self._jnt.items()}
         self._act = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in JOINT_NAMES}
-        self._range = {n: (float(m.jnt_range[j, 0]), float(m.jnt_range[j, 1]))
+        #: MuJoCo units (m, rad) per public joint unit (mm, rad).
+        self._to_mj = {n: (MM if n in ("x", "y") else 1.0) for n in JOINT_NAMES}
+        self._range = {n: (float(m.jnt_range[j, 0]) / self._to_mj[n],
+                           float(m.jnt_range[j, 1]) / self._to_mj[n])
                        for n, j in self._jnt.items()}
         sp = self.rig.gantry.speed
-        self._speed = {"x": sp.x_mm_s * MM, "y": sp.y_mm_s * MM, "pan": sp.pan_deg_s * DEG,
+        self._speed = {"x": sp.x_mm_s, "y": sp.y_mm_s, "pan": sp.pan_deg_s * DEG,
                        "tilt": sp.tilt_deg_s * DEG, "turntable": sp.turntable_deg_s * DEG}
         self._rig_cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "rig_cam")
         self._view_cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "view_cam")
@@ -141,7 +146,7 @@ class SimRig:
         self._motor = dict(zero)
         self._output = dict(zero)
         for e in self.effects.by_hook["setup"]:
-            e.setup(self)
+            e.setup(self.model)
         self._backlash = self.effects.by_hook["filter_output"]
         self._place()
 
@@ -152,19 +157,19 @@ class SimRig:
                 raise ValueError(f"unknown joint {name!r}; joints are {list(JOINT_NAMES)}")
             lo, hi = self._range[name]
             if not (lo - 1e-9 <= value <= hi + 1e-9):
-                unit = "m" if name in ("x", "y") else "rad"
+                unit = "mm" if name in ("x", "y") else "rad"
                 raise ValueError(f"joint {name}: {value:.6g} {unit} is outside its limits "
                                  f"[{lo:.6g}, {hi:.6g}] {unit}")
 
     def set_joint_targets(self, targets: Mapping[str, float]) -> None:
-        """Command motor positions (SI: m for x/y, rad for pan/tilt/turntable)."""
+        """Command motor positions (mm for x/y, rad for pan/tilt/turntable)."""
         self._check(targets)
         self._targets.update({k: float(v) for k, v in targets.items()})
         if self.effects.dynamic:
             self._apply_ctrl()
 
     def set_joint_positions(self, positions: Mapping[str, float]) -> None:
-        """Place joints at once (kinematic), motors and targets with them."""
+        """Place joints at once (kinematic), motors and targets with them (mm, rad)."""
         self._check(positions)
         for k, v in positions.items():
             self._targets[k] = self._motor[k] = self._output[k] = float(v)
@@ -174,20 +179,25 @@ class SimRig:
         self._place()
 
     def joint_positions(self) -> dict[str, float]:
-        """Actual axis positions (SI)."""
-        return {n: float(self.data.qpos[a]) for n, a in self._qadr.items()}
+        """Actual axis positions (mm for x/y, rad for pan/tilt/turntable)."""
+        return {n: float(self.data.qpos[a]) / self._to_mj[n] for n, a in self._qadr.items()}
 
     def joint_targets(self) -> dict[str, float]:
+        """Commanded motor positions (mm, rad)."""
         return dict(self._targets)
 
     def joint_limits(self) -> dict[str, tuple[float, float]]:
+        """Each joint's travel ``(low, high)`` (mm for x/y, rad for the others)."""
         return dict(self._range)
 
     def is_moving(self, tol: float = 1e-6) -> bool:
+        """Whether a motor is short of its target by more than ``tol`` (the joint's unit);
+        with servo dynamics, whether an axis is still off by 1e-4 m or rad, or moving."""
         q = self.joint_positions()
+        s = self._to_mj
         if self.effects.dynamic:
             return bool(np.abs(self.data.qvel).max() > 1e-4 or
-                        any(abs(q[n] - self._targets[n]) > 1e-4 for n in JOINT_NAMES))
+                        any(abs(q[n] - self._targets[n]) * s[n] > 1e-4 for n in JOINT_NAMES))
         return any(abs(self._motor[n] - self._targets[n]) > tol for n in JOINT_NAMES)
 
     def _filtered(self, name: str, motor: float, previous: float) -> float:
@@ -198,14 +208,14 @@ class SimRig:
     def _apply_ctrl(self) -> None:
         for n in JOINT_NAMES:
             self._output[n] = self._filtered(n, self._targets[n], self._output[n])
-            self.data.ctrl[self._act[n]] = self._output[n]
+            self.data.ctrl[self._act[n]] = self._output[n] * self._to_mj[n]
 
     def _place(self) -> None:
         """Write the axis positions into qpos and run ``mj_forward`` (no dynamics)."""
         for n in JOINT_NAMES:
             if not self.effects.dynamic:
                 self._output[n] = self._filtered(n, self._motor[n], self._output[n])
-            self.data.qpos[self._qadr[n]] = self._output[n]
+            self.data.qpos[self._qadr[n]] = self._output[n] * self._to_mj[n]
         mujoco.mj_forward(self.model, self.data)
 
     def step(self, dt_s: float) -> None:
@@ -223,7 +233,7 @@ class SimRig:
                 lim = self._speed[name] * dt_s
                 self._motor[name] += float(np.clip(delta, -lim, lim))
                 self._output[name] = self._filtered(name, self._motor[name], self._output[name])
-                self.data.qpos[self._qadr[name]] = self._output[name]
+                self.data.qpos[self._qadr[name]] = self._output[name] * self._to_mj[name]
             mujoco.mj_forward(self.model, self.data)
         self.time_s += dt_s
 
@@ -241,7 +251,7 @@ class SimRig:
         point at the current carriage position (numerical, so offsets and tipped axes are
         honoured); sets them as joint positions and returns them."""
         p = np.asarray(point_world_mm, dtype=np.float64) * MM
-        C = self.camera_pose()[:3, 3]
+        C = self.camera_pose("m")[:3, 3]
         d = p - C
         pan = float(np.arctan2(-d[0], d[1]))
         tilt = float(np.arcsin(d[2] / np.linalg.norm(d)))
@@ -261,7 +271,7 @@ class SimRig:
         return pan, tilt
 
     def _aim_residual(self, p_world_m: F64) -> F64:
-        T = self.camera_pose()
+        T = self.camera_pose("m")
         p_cam = T[:3, :3].T @ (p_world_m - T[:3, 3])
         return p_cam[:2] / p_cam[2]
 
@@ -271,7 +281,7 @@ class SimRig:
         for k, obj in enumerate(self.scene.objects):
             if obj.kind == "board" and (obj.name or f"object{k}") == name:
                 return board_spec(obj)
-        raise ValueError(f"scene {self.scene.name!r} has no board object named {name!r}")
+        raise ConfigError(f"scene {self.scene.name!r} has no board object named {name!r}")
 
     def board_pose(self, name: str) -> F64:
         """``T_world_board`` (mm) of board object ``name`` in its current pose (it turns
@@ -295,8 +305,9 @@ class SimRig:
         return T
 
     # -- cameras ------------------------------------------------------------------------------
-    def camera_pose(self, unit: Literal["m", "mm"] = "m") -> F64:
-        """``T_world_cam`` of the rig camera, OpenCV frame, translation in ``unit``."""
+    def camera_pose(self, unit: Literal["mm", "m"] = "mm") -> F64:
+        """``T_world_cam`` of the rig camera, OpenCV frame, translation in ``unit`` (mm
+        by default, as every public pose; ``"m"``: MuJoCo's metres)."""
         T = np.eye(4)
         R_mj = self.data.cam_xmat[self._rig_cam].reshape(3, 3)
         T[:3, :3] = R_mj @ CV_FROM_MJ

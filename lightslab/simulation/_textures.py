@@ -13,9 +13,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from ._config import ConfigError, TextureConfig
+from lightslab.lightfield import U8
 
-U8 = NDArray[np.uint8]
+from ._config import ConfigError, TextureConfig
 
 
 def _mix(mask: NDArray[np.float64], rgb1: tuple[float, float, float],

@@ -9,12 +9,18 @@ import imageio.v3 as iio
 import numpy as np
 from numpy.typing import NDArray
 
+from lightslab.lightfield import LightslabError
+
+
+class MediaError(LightslabError, ValueError):
+    """An image or video path this module cannot write (suffix, missing encoder)."""
+
 
 def write_image(path: str | Path, rgb: NDArray[np.uint8]) -> None:
     """Write an (H, W, 3) uint8 RGB image; the format follows the suffix."""
     p = Path(path)
     if p.suffix.lower() not in {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp"}:
-        raise ValueError(f"{p}: unsupported image suffix {p.suffix!r} (use .png or .jpg)")
+        raise MediaError(f"{p}: unsupported image suffix {p.suffix!r} (use .png or .jpg)")
     p.parent.mkdir(parents=True, exist_ok=True)
     iio.imwrite(p, rgb)
 
@@ -28,7 +34,7 @@ def write_video(path: str | Path, frames: NDArray[np.uint8], fps: float = 15.0) 
         iio.imwrite(p, frames, extension=".gif", duration=1000.0 / fps, loop=0)
     elif suffix == ".mp4":
         if shutil.which("ffmpeg") is None:
-            raise ValueError(f"{p}: writing .mp4 needs ffmpeg on PATH; use .gif instead")
+            raise MediaError(f"{p}: writing .mp4 needs ffmpeg on PATH; use .gif instead")
         import subprocess
 
         _n, h, w, _ = frames.shape
@@ -55,4 +61,4 @@ def write_video(path: str | Path, frames: NDArray[np.uint8], fps: float = 15.0) 
         ]
         subprocess.run(cmd, input=np.ascontiguousarray(frames).tobytes(), check=True)
     else:
-        raise ValueError(f"{p}: unsupported video suffix {p.suffix!r} (use .gif or .mp4)")
+        raise MediaError(f"{p}: unsupported video suffix {p.suffix!r} (use .gif or .mp4)")

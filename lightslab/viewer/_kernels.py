@@ -1,7 +1,7 @@
 """Compiled resampling kernels (paper section 5, step 2), parallel over image rows.
 
 Every kernel reads samples through ``fetch_tagged(src, k, iv, iu, row, col) -> uint64`` (see
-``lightslab.lightfield._source``), so raw and vector-quantised slabs share one code path,
+``lightslab.lightfield.sources``), so raw and vector-quantised slabs share one code path,
 specialised and inlined per source kind by numba.
 
 Interpolation, in continuous sample indices (``fu, fv`` on the uv grid, ``fc, fr`` the st
@@ -9,13 +9,18 @@ column and row; integers are sample centres):
 
 * mode 0, ``nearest``: the nearest uv sample and the nearest st sample;
 * mode 1, ``uv``: bilinear over the 2 x 2 nearest uv samples, nearest in st;
-* mode 2, ``uvst``: quadrilinear over 2 x 2 uv x 2 x 2 st samples.
+* mode 2, ``uvst``: quadrilinear over 2 x 2 uv x 2 x 2 st samples;
+* mode 3, ``depth``: the 2 x 2 uv samples, each read st-bilinearly where it sees the ray's
+  scene point (per-sample disparity), weighted by visibility, faded to uvst where the depth
+  is not trusted (``_depth_sample``).
 
 Indices are clamped to the grid, so a ray at the very edge of a quadrilateral reads the
 edge samples. ``disparity`` ``D`` moves the focal plane: the st position read from uv
-sample ``(iu, iv)`` is shifted by ``D * (sigma_col * (iu - fu), sigma_row * (iv - fv))``
-st pixels. ``aperture`` ``N > 1`` averages ``N x N`` lookups at uv offsets one grid step
-apart (the synthetic aperture of section 3.2); offsets that leave the grid are dropped.
+sample ``(iu, iv)`` is shifted by ``D * (col_step * (iu - fu), row_step * (iv - fv))``
+st pixels, ``(col_step, row_step) = LightSlab.disparity_steps()`` (the signs, with the row
+scaled by the slab's sampling ratio, so that one ``D`` is one focal depth on both axes).
+``aperture`` ``N > 1`` averages ``N x N`` lookups at uv offsets one grid step apart (the
+synthetic aperture of section 3.2); offsets that leave the grid are dropped.
 """
 
 from __future__ import annotations
@@ -340,6 +345,155 @@ def _nearest_fast(
     )
 
 
+# -- mode 3, depth: neighbouring uv samples reprojected through per-sample disparity -----
+# ``dbuf`` is float32 (N, 2) of (disparity, confidence) per sample, slab ``k``'s block at
+# ``dmeta[k, 0]``, sample (iv, iu, row, col) at ``((iv * NU + iu) * NT + row) * NS + col``;
+# ``dmeta[k, 1]`` is 1 where slab k has depth. ``missing[k]`` is set when a pixel needed
+# the depth of a slab without it (the caller raises).
+DEPTH_FIXED_POINT_ITERS = 1
+DEPTH_VIS_SIGMA = 0.5  # disparity disagreement (st pixels per uv step) that halves a weight
+
+
+@nb.njit(inline="always", cache=True)
+def _didx(off: int, nu: int, nt: int, ns: int, iv: int, iu: int, x: float, y: float) -> int:
+    """Flat index of the depth sample nearest st position (x = col, y = row), clamped."""
+    c = _clampi(math.floor(x + 0.5), ns)
+    r = _clampi(math.floor(y + 0.5), nt)
+    return off + ((iv * nu + iu) * nt + r) * ns + c
+
+
+@nb.njit(inline="always", cache=True)
+def _on_image(x: float, y: float, ns: int, nt: int) -> bool:
+    return -0.5 <= x <= ns - 0.5 and -0.5 <= y <= nt - 0.5
+
+
+@nb.njit(cache=True)
+def _depth_sample(
+    src: Any,
+    P: np.ndarray,
+    dbuf: np.ndarray,
+    dmeta: np.ndarray,
+    missing: np.ndarray,
+    k: int,
+    fu: float,
+    fv: float,
+    fc: float,
+    fr: float,
+    disparity: float,
+    acc: np.ndarray,
+) -> None:
+    """Depth-corrected colour of ray (fu, fv, fc, fr) into ``acc``.
+
+    Each of the four neighbouring uv samples proposes the disparity ``D_j`` of the scene
+    point it sees on the ray: a fixed-point iteration on its own disparity map at the st
+    position where it would see the ray's point at ``D_j``. The ray's disparity ``D`` is the
+    front-most (smallest) proposal that converged (an occluding surface hides what lies
+    behind it). Each neighbour is then read (st-bilinear) where it
+    sees the point at ``D``, with its uv-bilinear weight times a visibility weight
+    ``1 / (1 + (e / sigma)^2)``, ``e`` the difference between its own disparity there and
+    ``D`` (an occluded neighbour sees another depth). The result is faded to uvst (focal
+    plane ``disparity``) by ``1 - confidence``. A neighbour whose read falls off its st
+    image holds no data for the ray and neither proposes nor contributes.
+    """
+    nu = int(P[k, P_N])
+    nv = int(P[k, P_N + 1])
+    ns = int(P[k, P_N + 2])
+    nt = int(P[k, P_N + 3])
+    sc = P[k, P_SIGMA]
+    sr = P[k, P_SIGMA + 1]
+    acc[0] = 0.0
+    acc[1] = 0.0
+    acc[2] = 0.0
+    if dmeta[k, 1] == 0:
+        missing[k] = 1
+        _interp(src, k, fu, fv, fc, fr, nu, nv, ns, nt, 2, disparity * sc, disparity * sr, 1.0, acc)
+        return
+    off = dmeta[k, 0]
+    u0 = math.floor(fu)
+    v0 = math.floor(fv)
+    wu = fu - u0
+    wv = fv - v0
+    D = np.inf
+    conf = 0.0
+    D_any = 0.0
+    conf_any = -1.0
+    for jv in range(2):
+        iv = _clampi(int(v0) + jv, nv)
+        wy = wv if jv == 1 else 1.0 - wv
+        for ju in range(2):
+            iu = _clampi(int(u0) + ju, nu)
+            if (wu if ju == 1 else 1.0 - wu) * wy == 0.0:
+                continue
+            ou = sc * (iu - fu)
+            ov = sr * (iv - fv)
+            Dj = dbuf[_didx(off, nu, nt, ns, iv, iu, fc, fr), 0]
+            for _ in range(DEPTH_FIXED_POINT_ITERS):
+                Dj = dbuf[_didx(off, nu, nt, ns, iv, iu, fc + Dj * ou, fr + Dj * ov), 0]
+            x = fc + Dj * ou
+            y = fr + Dj * ov
+            if not _on_image(x, y, ns, nt):
+                continue
+            i = _didx(off, nu, nt, ns, iv, iu, x, y)
+            cj = dbuf[i, 1]
+            if cj > conf_any:
+                D_any = Dj
+                conf_any = cj
+            if abs(dbuf[i, 0] - Dj) <= DEPTH_VIS_SIGMA and cj >= 0.25 and Dj < D:
+                D = Dj
+                conf = cj
+    if not np.isfinite(D):
+        # no neighbour settled on a trusted depth: its best guess, at its own confidence
+        D = D_any
+        conf = max(conf_any, 0.0)
+    w_sum = 0.0
+    c0a = 0.0
+    c1a = 0.0
+    c2a = 0.0
+    for jv in range(2):
+        iv = _clampi(int(v0) + jv, nv)
+        wy = wv if jv == 1 else 1.0 - wv
+        for ju in range(2):
+            iu = _clampi(int(u0) + ju, nu)
+            w = (wu if ju == 1 else 1.0 - wu) * wy
+            if w == 0.0:
+                continue
+            x = fc + D * sc * (iu - fu)
+            y = fr + D * sr * (iv - fv)
+            if not _on_image(x, y, ns, nt):
+                continue  # the neighbour did not record that point
+            e = (dbuf[_didx(off, nu, nt, ns, iv, iu, x, y), 0] - D) * (1.0 / DEPTH_VIS_SIGMA)
+            w = w / (1.0 + e * e)
+            xf = math.floor(x)
+            yf = math.floor(y)
+            s00, s10, s01, s11 = _bilinear_weights(x - xf, y - yf)
+            q = _st_bilinear(
+                src, k, iv, iu, _clampi(int(yf), nt), _clampi(int(yf) + 1, nt),
+                _clampi(int(xf), ns), _clampi(int(xf) + 1, ns), s00, s10, s01, s11,
+            )  # fmt: skip
+            c0a += w * np.float32(q & _FF)
+            c1a += w * np.float32((q >> _U16) & _FF)
+            c2a += w * np.float32((q >> _U32) & _FF)
+            w_sum += w
+    if w_sum <= 1e-6:
+        conf = 0.0
+    else:
+        inv = conf / w_sum
+        acc[0] = c0a * inv
+        acc[1] = c1a * inv
+        acc[2] = c2a * inv
+    if conf < 0.998:
+        if disparity == 0.0:
+            p = _uvst_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
+            rest = 1.0 - conf
+            acc[0] += rest * np.float32(p & _FF)
+            acc[1] += rest * np.float32((p >> _U16) & _FF)
+            acc[2] += rest * np.float32((p >> _U32) & _FF)
+        else:
+            dc = disparity * sc
+            dr = disparity * sr
+            _interp(src, k, fu, fv, fc, fr, nu, nv, ns, nt, 2, dc, dr, 1.0 - conf, acc)
+
+
 @nb.njit(inline="always", cache=True)
 def _store_packed(out: np.ndarray, y: int, x: int, p: np.uint64) -> None:
     out[y, x, 0] = np.uint8(p & _FF)
@@ -435,14 +589,20 @@ def render_camera_kernel(
     aperture: int,
     background: np.ndarray,
     coverage: np.ndarray,
+    dbuf: np.ndarray,
+    dmeta: np.ndarray,
+    missing: np.ndarray,
 ) -> None:
     """Render every pixel of ``out`` (H, W, 3); ``coverage[y, x]`` gets the slab index used
     (or -1 for background). Where slabs overlap, a pixel uses the slab whose ray lies
-    deepest inside both quadrilaterals (largest minimum edge margin, texture units)."""
+    deepest inside both quadrilaterals (largest minimum edge margin, texture units).
+    ``dbuf``, ``dmeta``, ``missing``: the depth of mode 3 (see ``_depth_sample``)."""
     H, W = out.shape[0], out.shape[1]
     K = P.shape[0]
     # Pinhole aperture, focal plane on st: specialised integer paths per mode.
     fast = mode if (aperture <= 1 and disparity == 0.0) else -1
+    if mode == 3:
+        fast = 3
     for y in nb.prange(H):
         acc = np.zeros(3, dtype=np.float32)
         owner = coverage[y]
@@ -496,6 +656,10 @@ def render_camera_kernel(
                     p = _uv_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
                 elif fast == 0:
                     p = _nearest_fast(src, k, fu, fv, fc, fr, nu, nv, ns, nt)
+                elif fast == 3:
+                    _depth_sample(src, P, dbuf, dmeta, missing, k, fu, fv, fc, fr, disparity, acc)
+                    _store(out, y, x, acc)
+                    continue
                 else:
                     _sample(src, P, k, fu, fv, fc, fr, mode, disparity, aperture, acc)
                     _store(out, y, x, acc)
@@ -515,6 +679,9 @@ def render_grid_kernel(
     mode: int,
     disparity: float,
     aperture: int,
+    dbuf: np.ndarray,
+    dmeta: np.ndarray,
+    missing: np.ndarray,
 ) -> None:
     """The view from uv grid position (fu, fv) of slab ``k``, sampled on its st grid:
     output pixel (row, col) is st sample (col, row)."""
@@ -522,5 +689,8 @@ def render_grid_kernel(
     for r in nb.prange(H):
         acc = np.zeros(3, dtype=np.float32)
         for c in range(W):
-            _sample(src, P, k, fu, fv, float(c), float(r), mode, disparity, aperture, acc)
+            if mode == 3:
+                _depth_sample(src, P, dbuf, dmeta, missing, k, fu, fv, float(c), float(r), disparity, acc)
+            else:
+                _sample(src, P, k, fu, fv, float(c), float(r), mode, disparity, aperture, acc)
             _store(out, r, c, acc)

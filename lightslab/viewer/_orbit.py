@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from lightslab.lightfield import LightField, PinholeCamera, look_at
-from lightslab.lightfield._quad import F64
+from lightslab.lightfield import F64, LightField, PinholeCamera, look_at
+
+from ._render import RenderError
 
 
 def _centroid(X: F64) -> F64:
@@ -29,7 +30,7 @@ def orbit_cameras(lf: LightField, frames: int, size: int = 256) -> list[PinholeC
     """
     slabs = [s for s in lf.slabs if not s.uv.at_infinity and not s.st.at_infinity]
     if not slabs:
-        raise ValueError("orbit needs at least one slab with finite uv and st planes")
+        raise RenderError("orbit needs at least one slab with finite uv and st planes")
     st_c = np.array([_centroid(s.st.centroid_xyzw()) for s in slabs])
     uv_c = np.array([_centroid(s.uv.centroid_xyzw()) for s in slabs])
     up = np.mean([s.st.axis_directions()[1] for s in slabs], axis=0)

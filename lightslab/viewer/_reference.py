@@ -20,6 +20,8 @@ def render_camera_numpy(lf: LightField, camera: PinholeCamera, mode: str = "uvst
     """Pinhole aperture, focal plane on st; float64 weights throughout."""
     if mode not in MODES:
         raise RenderError(f"unknown mode {mode!r}")
+    if mode == "depth":  # the reference checks the paper's modes only
+        raise RenderError("the numpy reference renders nearest, uv and uvst, not depth")
     H, W = camera.height, camera.width
     best = np.full((H, W), -1, dtype=np.int64)
     best_m = np.full((H, W), -np.inf)

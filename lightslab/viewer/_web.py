@@ -24,7 +24,13 @@ from starlette.responses import HTMLResponse, JSONResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from lightslab.lightfield import LightField, LightFieldStore, LightSlab, VQSource
+from lightslab.lightfield import (
+    LightField,
+    LightFieldStore,
+    LightSlab,
+    LightslabError,
+    VQSource,
+)
 
 API_FORMAT = "lightslab-web"
 API_VERSION = 1
@@ -32,7 +38,7 @@ STATIC_DIR = Path(str(resources.files("lightslab.viewer") / "static"))
 BUNDLE = "viewer.js"
 
 
-class ViewerDataError(Exception):
+class ViewerDataError(LightslabError):
     """A light field the viewer cannot serve; ``status`` is the HTTP status to answer."""
 
     def __init__(self, message: str, status: int = 422) -> None:
@@ -75,6 +81,7 @@ def slab_json(slab: LightSlab, captured: NDArray[np.bool_] | None = None) -> dic
         "uv_index_affine": [su, ou, sv, ov],
         "st_index_affine": [ss, os_, st, ot],
         "disparity_signs": list(slab.disparity_signs()),
+        "disparity_steps": list(slab.disparity_steps()),
         "uv_side_of_st": float(slab.uv.centroid_xyzw() @ slab.st.plane),
         "captured": "".join("1" if b else "0" for b in mask.ravel()),
     }

@@ -138,7 +138,8 @@ export const variantKey = (v: Variant): string => `${+v.grid}${v.mode}${+v.fast}
 export function fragmentShader(p: Plan, v: Variant): string {
   const K = p.m.slabs.length;
   const dims = p.m.slabs.map((s) => `ivec4(${s.shape[1]}, ${s.shape[0]}, ${s.shape[3]}, ${s.shape[2]})`);
-  const sig = p.m.slabs.map((s) => `vec2(${s.disparity_signs[0].toFixed(1)}, ${s.disparity_signs[1].toFixed(1)})`);
+  // refocus shifts per uv step: the signs with the row scaled by the slab's sampling ratio
+  const sig = p.m.slabs.map((s) => `vec2(${s.disparity_steps[0].toPrecision(9)}, ${s.disparity_steps[1].toPrecision(9)})`);
   return `#version 300 es
 precision highp float;
 precision highp int;

@@ -17,7 +17,8 @@ export interface SlabJson {
   st: QuadJson;
   uv_index_affine: [number, number, number, number];
   st_index_affine: [number, number, number, number];
-  disparity_signs: [number, number]; // sigma_col, sigma_row
+  disparity_signs: [number, number]; // sigma_col, sigma_row (the prediction's integer signs)
+  disparity_steps: [number, number]; // st col/row shift per uv step per unit disparity
   uv_side_of_st: number;
   captured: string;
 }

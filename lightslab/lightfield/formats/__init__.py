@@ -12,8 +12,6 @@ from ._images import (
     FormatError,
     ImageRef,
     ImportPlan,
-    load_lightfield,
-    plan_import,
     read_image,
     write_image_file,
 )
@@ -26,6 +24,7 @@ from ._lightpack import (
     read_lightpack,
     write_lightpack,
 )
+from ._load import load_lightfield, plan_import
 from ._stanford import (
     STANFORD_GEOMETRY,
     plan_stanford,

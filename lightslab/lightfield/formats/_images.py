@@ -33,11 +33,11 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image, UnidentifiedImageError
 
+from .._errors import LightslabError
 from .._lightfield import LightField
 from .._slab import LightSlab
 from .._store import LightFieldStore, check_store_target, progress_bar
-
-type U8 = NDArray[np.uint8]
+from .._types import U8
 
 #: Suffixes :func:`read_image` understands (lower case, with the dot).
 READABLE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".rgb", ".rgba", ".sgi", ".bw")
@@ -46,7 +46,7 @@ WRITABLE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 _SGI_SUFFIXES = (".rgb", ".rgba", ".sgi", ".bw")
 
 
-class FormatError(ValueError):
+class FormatError(LightslabError, ValueError):
     """A light field file that cannot be used; the message names the file (and line)."""
 
 
@@ -302,32 +302,3 @@ def image_name_suffix(image_format: str) -> str:
         raise FormatError(f"unknown image format {image_format!r} (choose png, jpg or tif)")
     return s
 
-
-def plan_import(kind: str, src: str | Path) -> ImportPlan:
-    """The import plan of ``src`` for ``kind`` ``"stanford"`` (a folder) or ``"lightpack"``
-    (a ``.lid`` file)."""
-    from ._lightpack import plan_lightpack
-    from ._stanford import plan_stanford
-
-    if kind == "stanford":
-        return plan_stanford(src)
-    if kind == "lightpack":
-        return plan_lightpack(src)
-    raise FormatError(f"unknown light field format {kind!r} (stanford or lightpack)")
-
-
-def load_lightfield(path: str | Path, verify: bool = True, progress: bool = False) -> LightField:
-    """Any light field on disk into memory: a store (folder with ``lightfield.json``), a
-    lightpack ``.lid`` file, or a Stanford archive folder; chosen by what ``path`` is."""
-    from .._store import MANIFEST_NAME, open_lightfield
-
-    p = Path(path)
-    if p.is_dir() and (p / MANIFEST_NAME).is_file():
-        return open_lightfield(p, verify=verify)
-    if p.is_file() and p.suffix.lower() == ".lid":
-        return plan_import("lightpack", p).to_lightfield(progress=progress)
-    if p.is_dir():
-        return plan_import("stanford", p).to_lightfield(progress=progress)
-    if not p.exists():
-        raise FormatError(f"{p}: no such light field (store folder, .lid file or Stanford folder)")
-    raise FormatError(f"{p}: not a light field store, .lid file or Stanford archive folder")

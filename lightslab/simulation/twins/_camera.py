@@ -47,8 +47,8 @@ def pattern_renderer(width: int = 160, height: int = 120) -> RenderFn:
 
     def render(pose: Mapping[str, float], exposure_s: float, gain_db: float) -> np.ndarray:
         a = pose.get("turntable", 0.0)
-        du = pose.get("x", 0.0) * 400.0 + pose.get("pan", 0.0) * 200.0
-        dv = -pose.get("y", 0.0) * 400.0 + pose.get("tilt", 0.0) * 200.0
+        du = pose.get("x", 0.0) * 0.4 + pose.get("pan", 0.0) * 200.0  # x, y in mm
+        dv = -pose.get("y", 0.0) * 0.4 + pose.get("tilt", 0.0) * 200.0
         ca, sa = math.cos(a), math.sin(a)
         uu = ca * (u + du) - sa * (v + dv)
         vv = sa * (u + du) + ca * (v + dv)
@@ -66,14 +66,16 @@ def sim_rig_renderer(rig: object, lock: threading.RLock | None = None) -> Render
     so frames carry the scene's effects. ``lock`` serialises access to the rig.
 
     Random effects (noise, flicker) draw from a generator seeded by the scene's seed and
-    the pose (to 1e-9 SI), so a frame taken at the same pose is the same frame: a scan
+    the pose (to 1e-9 m or rad), so a frame taken at the same pose is the same frame: a scan
     resumed after a crash captures exactly what an uninterrupted one would have."""
     guard = lock if lock is not None else threading.RLock()
     seed = int(getattr(getattr(rig, "scene", None), "seed", 0))
 
     def render(pose: Mapping[str, float], exposure_s: float, gain_db: float) -> np.ndarray:
         del exposure_s, gain_db  # the scene's exposure/gain effect owns photometry
-        key = [seed] + [round(v * 1e9) % (1 << 63) for _, v in sorted(pose.items())]
+        # Keyed in m and rad (x, y arrive in mm), as before the joints went to mm.
+        key = [seed] + [round(v * (1e6 if n in ("x", "y") else 1e9)) % (1 << 63)
+                        for n, v in sorted(pose.items())]
         with guard:
             rig.set_joint_positions(dict(pose))  # type: ignore[attr-defined]
             rig.rng = np.random.default_rng(key)  # type: ignore[attr-defined]

@@ -10,10 +10,10 @@ records in ``rx_overflows``); real-time bytes ``?`` (status report
 ``$$`` settings, ``$J=`` jogging, ``G0``/``G1``/``G4``/``G90``/``G91``/``G21``.
 
 Units on the wire: millimetres (or degrees for a rotary axis: each axis has ``scale`` =
-wire units per SI unit) and mm/min feeds. Soft limits (``$20=1``) make a move outside the
-travel raise ``ALARM:2`` and a jog beyond it ``error:15``; a limit switch trip raises
-``ALARM:1``. Homing is enabled (``$22=1``), so the controller starts in Alarm until ``$H``
-or ``$X``.
+wire units per plant unit, 1.0 for a gantry axis in mm) and mm/min feeds. Soft limits
+(``$20=1``) make a move outside the travel raise ``ALARM:2`` and a jog beyond it
+``error:15``; a limit switch trip raises ``ALARM:1``. Homing is enabled (``$22=1``), so
+the controller starts in Alarm until ``$H`` or ``$X``.
 
 Faults (``self.faults.inject``): ``drop`` (the next response line is lost), ``late``
 (sent after ``value`` s), ``garble`` (the next response line is noise), ``alarm``
@@ -43,12 +43,12 @@ _WORD = re.compile(r"([A-Z])([-+]?(?:\d+\.?\d*|\.\d+))")
 
 @dataclass
 class GrblAxisMap:
-    """Axis ``letter`` drives plant ``joint``; ``scale`` wire units (mm or deg) per SI
-    unit; ``max_rate`` in wire units per minute (``$110``..)."""
+    """Axis ``letter`` drives plant ``joint``; ``scale`` wire units (mm or deg) per plant
+    unit (mm or rad); ``max_rate`` in wire units per minute (``$110``..)."""
 
     letter: str
     joint: str
-    scale: float = 1000.0
+    scale: float = 1.0
     max_rate: float = 12000.0
 
 

@@ -7,7 +7,8 @@ Register map of a drive (holding registers, per unit id, addresses from
 ``command`` (write 1 = move to target, 2 = home, 4 = alarm reset, 8 = stop), ``status``
 (bits from :class:`StatusBits`: in position, alarm, homed, moving, limit), ``actual``
 (int32 counts), ``alarm_code`` (0 none, 1 overload, 2 limit switch), ``model`` and
-``firmware``. Counts ``= round(position_si * scale) + zero_counts``.
+``firmware``. Counts ``= round(position * scale) + zero_counts``, ``position`` in the
+plant's unit (mm or rad).
 
 Faults (``self.faults.inject``): ``drop``, ``late`` (``value`` s), ``garble`` (one byte
 of the reply flipped: a CRC error on RTU, a mangled frame on TCP), ``exception``
@@ -73,7 +74,7 @@ class ModbusDrive:
 
     unit: int
     joint: str
-    scale: float  # counts per SI unit (m or rad)
+    scale: float  # counts per plant unit (mm or rad)
     zero_counts: int = 0
     registers: DriveRegisters = field(default_factory=DriveRegisters)
     bits: StatusBits = field(default_factory=StatusBits)
@@ -149,6 +150,11 @@ class ModbusTwin:
         if transport == "tcp":
             self.address = (host, port or free_tcp_port(host))
             self.path = f"tcp://{self.address[0]}:{self.address[1]}"
+            try:  # pymodbus words a busy port vaguely: find out in the others' words first
+                socket.create_server(self.address).close()
+            except OSError as exc:
+                why = os.strerror(exc.errno).lower() if exc.errno else str(exc)
+                raise OSError(f"Modbus twin cannot listen on {self.path}: {why}") from None
             make = partial(ModbusTcpServer, devices, address=self.address,
                            framer=FramerType.SOCKET, trace_packet=self._trace)
         elif transport == "rtu":
@@ -162,11 +168,15 @@ class ModbusTwin:
         else:
             raise ValueError(f"transport must be 'tcp' or 'rtu', got {transport!r}")
         ready = threading.Event()
+        self._start_error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, args=(make, ready),
                                         name="modbus-twin", daemon=True)
         self._thread.start()
         if not ready.wait(5.0):
             raise RuntimeError("Modbus twin did not start within 5 s")
+        if self._start_error is not None:  # reported here, not as the thread's traceback
+            raise OSError(f"Modbus twin did not start on {self.path}: "
+                          f"{self._start_error}") from self._start_error
         if self._bridge is not None:
             self._bridge.start()
 
@@ -197,9 +207,15 @@ class ModbusTwin:
             server = make()
             self._server = server
             await server.serve_forever(background=True)
-            ready.set()
 
-        self._loop.run_until_complete(start())
+        try:
+            self._loop.run_until_complete(start())
+        except Exception as exc:  # reported by __init__, not as a thread's traceback
+            self._start_error = exc
+            self._server = None
+            return
+        finally:
+            ready.set()
         self._loop.run_forever()
 
     def _pump(self) -> None:

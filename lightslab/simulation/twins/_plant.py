@@ -1,8 +1,9 @@
 """What the twins move: a :class:`Plant` (the simulated world's joints) driven through
 trapezoidal velocity profiles in simulated time.
 
-Units: joint positions are SI (metres for ``x``/``y``, radians for ``pan``/``tilt``/
-``turntable``); times are simulated seconds from :class:`SimClock`.
+Units: joint positions in the joint's unit (millimetres for ``x``/``y``, radians for
+``pan``/``tilt``/``turntable``, as the drivers use them); times are simulated seconds from
+:class:`SimClock`.
 
 The twins never place a joint directly: every move becomes a :class:`Trapezoid` segment
 (accelerate at ``a_max``, cruise at ``v_max``, decelerate), so a move of ``d`` takes
@@ -25,7 +26,8 @@ JOINT_NAMES: tuple[str, ...] = ("x", "y", "pan", "tilt", "turntable")
 
 @runtime_checkable
 class Plant(Protocol):
-    """The simulated world, seen as joints. Positions and targets in SI units.
+    """The simulated world, seen as joints. Positions and targets in the joints' units
+    (mm for x/y, rad for pan/tilt/turntable).
 
     ``set_joint_targets`` takes the profile's set-points; ``step(dt_s)`` advances the
     world by ``dt_s`` simulated seconds; ``joint_positions`` returns where the joints are
@@ -151,7 +153,7 @@ class Decel:
 
 @dataclass
 class JointSpec:
-    """One joint as the twins see it: hard travel (where the limit switches sit, SI),
+    """One joint as the twins see it: hard travel (where the limit switches sit, mm or rad),
     default profile speed/acceleration, and where homing leaves it."""
 
     name: str
@@ -173,8 +175,8 @@ class _JointState:
 def default_joint_specs() -> list[JointSpec]:
     """The simulated rig's joints (the paper's 100 cm x 50 cm slab travel)."""
     return [
-        JointSpec("x", (-0.5, 0.5), 0.2, 0.5),
-        JointSpec("y", (-0.25, 0.25), 0.2, 0.5),
+        JointSpec("x", (-500.0, 500.0), 200.0, 500.0),  # mm, mm/s, mm/s^2
+        JointSpec("y", (-250.0, 250.0), 200.0, 500.0),
         JointSpec("pan", (math.radians(-80), math.radians(80)), 2.0, 8.0),
         JointSpec("tilt", (math.radians(-60), math.radians(60)), 2.0, 8.0),
         JointSpec("turntable", (math.radians(-400), math.radians(400)), 0.8, 2.0),
@@ -271,7 +273,7 @@ class MotionPlant:
     def move(
         self, name: str, target: float, v_max: float | None = None, a_max: float | None = None
     ) -> float:
-        """Start a move of joint ``name`` to ``target`` (SI); returns its duration (sim s).
+        """Start a move of joint ``name`` to ``target`` (mm or rad); returns its duration (sim s).
 
         A move that would leave the hard travel is cut at the travel end and trips the
         limit switch there, as a real axis would. A new move replaces the old one from the

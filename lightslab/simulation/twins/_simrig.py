@@ -44,7 +44,7 @@ class SimRigPlant:
 def joint_specs_from_rig(rig: Any) -> list[JointSpec]:
     """Travel from the MJCF joint ranges, slew speeds from the rig file's ``gantry.speed``."""
     sp = rig.rig.gantry.speed
-    speeds = {"x": sp.x_mm_s / 1000.0, "y": sp.y_mm_s / 1000.0,
+    speeds = {"x": sp.x_mm_s, "y": sp.y_mm_s,  # SimRig's joints: mm and rad
               "pan": math.radians(sp.pan_deg_s), "tilt": math.radians(sp.tilt_deg_s),
               "turntable": math.radians(sp.turntable_deg_s)}
     limits = rig.joint_limits()

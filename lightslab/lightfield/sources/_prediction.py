@@ -47,14 +47,14 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from ._quad import GeometryError
-from ._slab import LightSlab
+from .._quad import GeometryError
+from .._slab import LightSlab
+from ._lanes import LANE_ONES
 
 QUARTER = 4  # sub-pixel steps per st pixel
 PHASE_STEPS = (1, 2, 4)  # quarter, half or whole pixels
 MAX_REFS = 256
 MAX_DISP = 256
-_ONES = np.uint64(1 | (1 << 16) | (1 << 32))
 _MASK12 = np.uint64(0xFFF | (0xFFF << 16) | (0xFFF << 32))
 
 
@@ -340,7 +340,7 @@ def pred_at(lanes: Any, tab: Any, pm: Any, k: int, r: Any, di: Any,
     top = _spread(lanes[np.uint64(p00)]) * wx0 + _spread(lanes[np.uint64(p00 + 1)]) * wx1
     bot = _spread(lanes[np.uint64(p00 + w)]) * wx0 + _spread(lanes[np.uint64(p00 + w + 1)]) * wx1
     acc = top * np.uint64(4 - fy) + bot * np.uint64(fy)
-    return ((acc + np.uint64(8) * _ONES) >> np.uint64(4)) & _MASK12
+    return ((acc + np.uint64(8) * LANE_ONES) >> np.uint64(4)) & _MASK12
 
 
 @nb.njit(inline="always", cache=True)
