@@ -26,7 +26,7 @@ import time
 from typing import Any
 
 import numpy as np
-from _depth_sim import sim_scene
+from _depth_sim import rows_main, sim_scene
 from _timing import time_runs
 
 from lightslab.lightfield import LightField, PinholeCamera, look_at
@@ -124,16 +124,4 @@ def mipmap_rows(quick: bool) -> list[dict[str, Any]]:
 
 
 if __name__ == "__main__":
-    import argparse
-    import json
-    from pathlib import Path
-
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--json", type=Path)
-    a = ap.parse_args()
-    result = mipmap_rows(a.quick)
-    for r in result:
-        print("  ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in r.values()))
-    if a.json:
-        a.json.write_text(json.dumps(result, indent=1))
+    rows_main(mipmap_rows, __doc__)

@@ -27,6 +27,7 @@ import functools
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -151,16 +152,22 @@ def sim_rows(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
-if __name__ == "__main__":
+def rows_main(rows_fn: Callable[[bool], list[dict[str, Any]]], doc: str | None) -> None:
+    """Command line of a row module run on its own: ``--quick``, ``--json PATH``; prints
+    one line a row."""
     import argparse
     import json
 
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=doc)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args()
-    result = sim_rows(a.quick)
+    result = rows_fn(a.quick)
     for r in result:
         print("  ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in r.values()))
     if a.json:
         a.json.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    rows_main(sim_rows, __doc__)

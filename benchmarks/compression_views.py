@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                          "render_vs_raw": ms / raw_ms})
             console.print(f"  {name} / {view}: {ms:.1f} ms, {ms / raw_ms:.2f}x raw")
     tmp.cleanup()
-    result = {"rows": rows, "machine": {"cpus": os.cpu_count()}}
+    result = {"rows": rows, "dataset": "lego16", "machine": {"cpus": os.cpu_count()}}
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1))

@@ -7,7 +7,8 @@ fixed focal plane (``uv``, ``uvst``) and for mode ``depth`` with the estimated d
 Each estimator knob (sweep steps, aggregation, radius, refinement) is one row: accuracy
 against the estimation time. Frame times (``render_uv_view`` of a withheld view and a
 256 x 256 pinhole camera between uv samples) are medians over repeated frames, given as a
-ratio to ``uvst`` measured in the same run (each timed run renders 10 frames).
+ratio to ``uvst`` measured in the same run, in interleaved rounds (each timed run renders 10
+frames).
 
 ``--quick`` (about a minute): the central 9 x 9 views only (5 x 5 kept), two knob rows.
 ``--sim``: also the simulated-scene and mipmap rows of ``_depth_sim.py`` / ``_depth_mipmap.py``
@@ -113,17 +114,21 @@ def frame_times(lf: LightField, depth: SlabDepth, frames: int) -> dict[str, Timi
     cam = PinholeCamera(
         316.0, 316.0, 127.5, 127.5, 256, 256, look_at(eye, eye + np.array([0.0, 0.0, 1.0]), up=[0, -1, 0])
     )
-    out: dict[str, Timing] = {}
-
-    def per_frame(fn: Callable[[], object]) -> Timing:
-        # several frames a timed run: a 256 x 256 frame is a few clock ticks on some machines
-        t = time_runs(lambda: [fn() for _ in range(FRAMES_PER_RUN)], frames, 1)
-        return Timing(tuple(r / FRAMES_PER_RUN for r in t.runs_s))
-
+    fns: dict[str, Callable[[], object]] = {}
     for mode in ("uvst", "depth"):
-        out[f"uv_{mode}"] = per_frame(lambda m=mode: render_uv_view(lf, row, col, 0, m, depth=depth))
-        out[f"camera_{mode}"] = per_frame(lambda m=mode: render_camera(lf, cam, m, depth=depth))
-    return out
+        fns[f"uv_{mode}"] = lambda m=mode: render_uv_view(lf, row, col, 0, m, depth=depth)
+        fns[f"camera_{mode}"] = lambda m=mode: render_camera(lf, cam, m, depth=depth)
+    for fn in fns.values():  # compile and warm caches outside the timings
+        fn()
+    # interleaved rounds: each round times every case once (several frames a run: a
+    # 256 x 256 frame is a few clock ticks on some machines), so a change in the machine's
+    # load moves the baseline and the case alike
+    runs: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(frames):
+        for key, fn in fns.items():
+            t = time_runs(lambda f=fn: [f() for _ in range(FRAMES_PER_RUN)], 1, 0)
+            runs[key].append(t.runs_s[0] / FRAMES_PER_RUN)
+    return {k: Timing(tuple(v)) for k, v in runs.items()}
 
 
 def sim_rows(quick: bool, console: Console) -> dict[str, list[dict[str, Any]]]:

@@ -2,7 +2,7 @@
 setting: codebook size, tile shape, training fraction, entropy coder, and predictive
 against plain VQ.
 
-Data: Lego Knights cropped to N x N views (``--views``, default 16, quick 8), the same
+Data: Lego Knights cropped to its middle N x N views (``--views``, default 16, quick 8), the same
 crop as ``benchmarks/compression.py``. Per setting: PSNR over every RGB sample against the
 data compressed, compression ratio (raw RGB bytes / file bytes), training and encoding
 time (one run: training is the slow part and is deterministic in its seed), and decoding

@@ -94,8 +94,9 @@ def lfz_sweep_knob(c: J) -> list[Knob]:
 
 def lfz_views_knob(v: J, c: J | None) -> list[Knob]:
     """``compression_views``: the same files over five poses; PSNR from ``compression``."""
+    ds = v.get("dataset", "lego16")  # the compression benchmark's set the views rendered
     psnr = {r["codec"]: r["psnr_db"] for r in (c or {}).get("rows", [])
-            if r.get("dataset") == "lego" and "mode" in r}
+            if r.get("dataset") == ds and "mode" in r}
     by: dict[str, list[J]] = {}
     for r in v.get("rows", []):
         by.setdefault(r["file"], []).append(r)

@@ -93,15 +93,21 @@ def _driver_note(text: str) -> bool:
 
 
 # Show another view of the loaded page: a new fragment, the page's hashchange handler, then
-# one synchronous frame (our listener runs after the page's, which was added first).
+# one synchronous frame (our listener runs after the page's, which was added first). Mode
+# depth fetches its data the first time it is shown: then wait for it and draw again.
 _HASH_JS = """(async (h) => {
+    const L = window.lightslab;
     if (location.hash !== h) {
         await new Promise((r) => {
             window.addEventListener('hashchange', () => r(null), {once: true});
             location.hash = h;
         });
     }
-    if (!window.lightslab.error) window.lightslab.frame();
+    if (!L.error) L.frame();
+    if (L.info.depth === 'loading') {
+        while (L.info.depth === 'loading' && !L.error) await new Promise((r) => setTimeout(r, 20));
+        if (!L.error) L.frame();
+    }
     return {status: null, ready_error: null};
 })(%s)"""
 

@@ -148,11 +148,19 @@ def test_compress_target_ratio_at_most_one(small_lf: Path, tmp_path: Path, ratio
         "--target-ratio", cwd=tmp_path)
 
 
+def test_compress_both_targets_refused(small_lf: Path, tmp_path: Path) -> None:
+    bad(["compress", str(small_lf), "--target-ratio", "10", "--target-psnr", "30",
+         "--out", str(tmp_path / "a.lfz")], "--target-ratio", "--target-psnr", cwd=tmp_path)
+    bad(["compress", str(small_lf), "--target-psnr", "-3", "--out", str(tmp_path / "a.lfz")],
+        "--target-psnr", cwd=tmp_path)
+
+
 def test_compress_unreachable_ratio_is_refused_before_the_search(
         small_lf: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from lightslab.compression import _api
+    from lightslab.compression import _api, _ratecontrol
 
     forbid(monkeypatch, _api, "compress_lightfield")
+    forbid(monkeypatch, _ratecontrol, "prepare")
     t0 = time.perf_counter()
     line = bad(["compress", str(small_lf), "--target-ratio", "1e9",
                 "--out", str(tmp_path / "a.lfz")], "1e+09", "at most", cwd=tmp_path)

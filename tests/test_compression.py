@@ -336,25 +336,25 @@ def test_ppmd_keeps_the_shortest_model_order() -> None:
 
 
 def test_target_ratio_picks_best_reaching(tmp_path: Path) -> None:
+    """``compress_to_ratio``: the rate-controlled search (tests/test_ratecontrol.py) with
+    every trial as a dict; the best PSNR among the files reaching the ratio."""
     lf = synthetic_lf(nv=4, nu=4, nt=32, ns=32)
     cands = [FAST.with_(mode="ordered", codebook=k) for k in (8, 64)]
-    cands.append(FAST.with_(mode="residual", codebook=64, codebook2=16))
-    res, tried = compress_to_ratio(lf, tmp_path / "r.lfz", 3.0, FAST, candidates=cands)
+    res, tried = compress_to_ratio(lf, tmp_path / "r.lfz", 3.0, FAST, candidates=cands,
+                                   budget_s=30)
     assert res.ratio >= 3.0
     ok = [t for t in tried if t["ratio"] >= 3.0]
     assert psnr(lf, res.source) == pytest.approx(max(t["psnr_db"] for t in ok), abs=1e-9)
+    assert [t["chosen"] for t in tried].count(True) == 1
     assert (tmp_path / "r.lfz").stat().st_size == res.file_bytes
     assert load_lfz(tmp_path / "r.lfz").stages[0].n_codewords == res.settings.codebook
     with pytest.raises(ValueError, match=r"no setting reaches 1e\+06:1.*at most"):
         compress_to_ratio(lf, tmp_path / "x.lfz", 1e6, FAST, candidates=cands[:1])
     # within the header bound but beyond every candidate: refused after the search
     with pytest.raises(ValueError, match="no mode reaches"):
-        compress_to_ratio(lf, tmp_path / "x.lfz", 100.0, FAST, candidates=cands[:1])
-    # a family member that misses the ratio rules out its bigger codebooks
-    small = compress_lightfield(lf, tmp_path / "s.lfz", cands[0])
-    _, tried = compress_to_ratio(lf, tmp_path / "y.lfz", small.ratio * 1.01, FAST,
-                                 candidates=[*cands[:2], FAST.with_(mode="paper", codebook=1)])
-    assert [t["settings"]["codebook"] for t in tried] == [8, 1]  # ordered k=64 skipped
+        compress_to_ratio(lf, tmp_path / "x.lfz", 100.0, FAST, candidates=cands[:1],
+                          budget_s=10)
+    assert not (tmp_path / "x.lfz").exists()
 
 
 # -- corrupted files ---------------------------------------------------------------------------

@@ -83,3 +83,22 @@ def test_cli_errors_are_one_line(tmp_path: Path) -> None:
     r = runner.invoke(app, ["compress", str(tmp_path / "missing"), "--out",
                             str(tmp_path / "y.lfz")])
     assert r.exit_code == 2
+
+
+def test_cli_targets(tmp_path: Path) -> None:
+    """--target-ratio and --target-psnr: every trial printed with its time, then the search
+    and the chosen file's figures (landing itself: tests/test_ratecontrol.py)."""
+    lf = synthetic_lf(nv=8, nu=8, nt=32, ns=32)
+    save_lightfield(lf, tmp_path / "lf", progress=False)
+    r = CliRunner().invoke(app, ["compress", str(tmp_path / "lf"), "--out",
+                                 str(tmp_path / "r.lfz"), "--target-ratio", "4",
+                                 "--budget-s", "10", "--niter", "3"])
+    assert r.exit_code == 0, r.output
+    assert "scout" in r.output and " s)" in r.output and "search for 4:1" in r.output
+    assert float(r.output.split("ratio ")[1].split(":1")[0]) >= 4.0
+    r = CliRunner().invoke(app, ["compress", str(tmp_path / "lf"), "--out",
+                                 str(tmp_path / "p.lfz"), "--target-psnr", "25",
+                                 "--budget-s", "10", "--niter", "3"])
+    assert r.exit_code == 0, r.output
+    assert "search for 25 dB" in r.output
+    assert psnr(lf, load_lfz(tmp_path / "p.lfz")) >= 25.0

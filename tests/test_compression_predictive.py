@@ -136,7 +136,7 @@ def test_prediction_beats_plain_vq_at_same_codebook(tmp_path: Path) -> None:
 
 def test_reference_positions() -> None:
     assert ref_positions(16, 8).tolist() == [4, 12]
-    assert ref_positions(17, 8).tolist() == [4, 12, 16]
+    assert ref_positions(17, 8).tolist() == [4, 12]
     assert ref_positions(3, 8).tolist() == [1]
     assert ref_positions(4, 8).tolist() == [2]
     assert ref_positions(1, 8).tolist() == [0]

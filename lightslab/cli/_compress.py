@@ -64,7 +64,8 @@ def _describe(s: dict[str, Any]) -> str:
 
 #: The library's setting names, as the flags that set them.
 _FLAGS = ("train_fraction", "codebook2", "codebook", "ref_spacing", "ref_quality", "pred_block",
-          "max_disparity", "phase_step", "rd_lambda", "target_ratio", "niter", "shear", "tile")
+          "max_disparity", "phase_step", "rd_lambda", "target_ratio", "target_psnr", "budget_s",
+          "niter", "shear", "tile")
 
 
 def as_flags(message: str) -> str:
@@ -120,8 +121,16 @@ def compress(
         min=0.0, help="Entropy-constrained encoding: squared error traded per bit (0: off).")
     ] = 0.0,
     target_ratio: Annotated[float | None, typer.Option(
-        metavar="R", help="Pick the best-PSNR mode whose file reaches R:1, R > 1 (overrides "
-        "the mode and codebook).")] = None,
+        metavar="R", help="Search modes, codebook sizes, --rd-lambda and reference quality "
+        "for the best PSNR at R:1 or a little above (within 5 %), R > 1 (overrides the "
+        "mode, tile, codebook and references).")] = None,
+    target_psnr: Annotated[float | None, typer.Option(
+        metavar="P", help="The same search for the smallest file at P dB or better "
+        "(within 0.1 dB).")] = None,
+    budget_s: Annotated[float, typer.Option(
+        min=1.0, metavar="S", help="Time budget of the --target-ratio / --target-psnr "
+        "search, seconds; when it runs out the best file so far is kept and said so.")
+    ] = 300.0,
     shear: Annotated[str | None, typer.Option(
         metavar="auto|D", help="Shear tiles along a focal plane: auto, or D st px per uv step.")
     ] = None,
@@ -142,7 +151,7 @@ def compress(
     lightslab compress scan.lf --target-ratio 100 --out scan.lfz
     """
     with user_errors():
-        from lightslab.compression import compress_lightfield, compress_to_ratio, parse_tile
+        from lightslab.compression import compress_lightfield, compress_to_target, parse_tile
         from lightslab.lightfield.formats import load_lightfield
 
         check_output(out, overwrite=overwrite, suffixes=(".lfz",))
@@ -151,6 +160,11 @@ def compress(
         if target_ratio is not None and not target_ratio > 1.0:
             raise CliUsageError(f"--target-ratio must exceed 1 (raw bytes / file bytes), "
                                 f"got {target_ratio:g}")
+        if target_ratio is not None and target_psnr is not None:
+            raise CliUsageError("give --target-ratio or --target-psnr, not both")
+        if target_psnr is not None and not 0.0 < target_psnr < 1000.0:
+            raise CliUsageError(f"--target-psnr must be a positive number of dB, "
+                                f"got {target_psnr:g}")
         shear_v: str | float | None = None
         if shear is not None:
             try:
@@ -174,14 +188,23 @@ def compress(
         load_s = time.perf_counter() - t0
         bar, report = _progress()
         with bar, staged_output(out) as tmp:
-            if target_ratio is not None:
-                res, tried = compress_to_ratio(lf, tmp, target_ratio, s, scheduler, report)
-                for t in tried:
-                    console.print(f"  tried {_describe(t['settings'])}: "
-                                  f"{t['psnr_db']:.2f} dB at {t['ratio']:.1f}:1")
+            if target_ratio is not None or target_psnr is not None:
+                res, tried = compress_to_target(
+                    lf, tmp, ratio=target_ratio, psnr_db=target_psnr, base=s,
+                    budget_s=budget_s, scheduler=scheduler, progress=report,
+                    on_trial=lambda t: console.print(
+                        f"  {t.stage} {_describe(t.settings.to_dict())}: {t.psnr_db:.2f} dB "
+                        f"at {t.ratio:.1f}:1 ({t.time_s:.1f} s)"))
             else:
                 res = compress_lightfield(lf, tmp, s, scheduler, report)
         res.path = out
+        if target_ratio is not None or target_psnr is not None:
+            goal = (f"{target_ratio:g}:1" if target_ratio is not None
+                    else f"{target_psnr:g} dB")
+            print(f"search for {goal}: {len(tried)} trials in {res.times_s['search']:.1f} s "
+                  f"(budget {budget_s:g} s); chosen {_describe(res.settings.to_dict())}")
+            for note in res.notes:
+                print(f"note: {note}")
         t = res.times_s
         print(f"{out}: {res.file_bytes / 1e6:.3f} MB, ratio {res.ratio:.1f}:1 "
               f"({res.bits_per_sample:.3f} bits/sample), PSNR {res.psnr_db:.2f} dB, "

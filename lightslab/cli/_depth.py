@@ -16,7 +16,7 @@ from rich.console import Console
 from ._errors import user_errors
 from ._usage import CliUsageError, check_output, staged_output
 
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # one line per message, never wrapped
 
 
 def parse_knobs(knobs: list[str], fn: Any) -> dict[str, Any]:
@@ -61,7 +61,8 @@ def register(app: typer.Typer) -> None:
 
 def depth_cmd(
     lf_path: Annotated[Path, typer.Argument(
-        metavar="LF", help="Light field store (a .lid or Stanford folder needs --out).")],
+        metavar="LF", help="Light field store (a .lfz file, a .lid or a Stanford folder needs "
+        "--out).")],
     out: Annotated[Path | None, typer.Option(
         "--out", "-o", help="Store to write: a copy of LF with depth (default: LF in place).")]
     = None,
@@ -78,6 +79,10 @@ def depth_cmd(
     sub-step refinement) and store it as the light field's depth channel, for
     `lightslab render --mode depth`.
 
+    A .lfz is read in place and its decoded samples are estimated from; --out is then a
+    store (the decoded samples, written view row by view row, plus the depth), which
+    `lightslab compress` turns back into a .lfz carrying depth.
+
     Every slab is estimated before anything is written, and each slab's depth is written
     under a temporary name and renamed into place (a --out copy likewise), so Ctrl-C never
     leaves a half-written depth channel.
@@ -86,23 +91,31 @@ def depth_cmd(
     lightslab depth scan.lf --knob n_steps=49
     """
     with user_errors():
-        from lightslab.lightfield import MANIFEST_NAME, LightFieldStore, save_lightfield
-        from lightslab.lightfield.formats import load_lightfield
+        from lightslab.lightfield import MANIFEST_NAME, LightField, LightFieldStore, VQSource, save_lightfield
         from lightslab.viewer import estimate_depth
+
+        from ._open import is_lfz, lfz_note, open_any, streaming_field
 
         kwargs = parse_knobs(knob or [], estimate_depth)
         is_store = lf_path.is_dir() and (lf_path / MANIFEST_NAME).is_file()
+        lfz = is_lfz(lf_path)
         if not is_store and out is None:
-            raise CliUsageError(f"{lf_path}: not a light field store; give --out STORE to "
-                                "write a store with depth")
+            what = "a .lfz file holds no depth written in place" if lfz else "not a light field store"
+            raise CliUsageError(f"{lf_path}: {what}; give --out STORE to write a store with depth")
         if out is not None:
             if out.resolve() == lf_path.resolve():
                 raise CliUsageError(f"--out {out} is LF itself; leave --out out to write in place")
+            if out.suffix.lower() == ".lfz":
+                raise CliUsageError(f"--out {out}: depth is written into a store folder; "
+                                    "`lightslab compress STORE` makes a .lfz with depth of it")
             check_output(out, folder=True, overwrite=overwrite)
+        lf: LightField | VQSource
         if is_store:  # its old depth (perhaps corrupt) is not read: it is being replaced
             lf = LightFieldStore.open(lf_path, mode="r").to_lightfield(depth=False)
         else:
-            lf = load_lightfield(lf_path, progress=True)
+            lf = open_any(lf_path, progress=True)
+            if isinstance(lf, VQSource):
+                console.print(lfz_note(lf_path, lf))
         slabs = list(range(len(lf.slabs))) if not slab else list(dict.fromkeys(slab))
         for k in slabs:
             if not 0 <= k < len(lf.slabs):
@@ -127,6 +140,10 @@ def depth_cmd(
             with staged_output(out, overwrite=overwrite) as tmp:
                 if is_store:
                     shutil.copytree(lf_path, tmp)
+                elif isinstance(lf, VQSource):  # decoded a uv row at a time, never all at once
+                    # (the file's own depth of slabs not estimated now is kept)
+                    save_lightfield(streaming_field(lf, getattr(lf, "depth", None)), tmp,
+                                    progress=True)
                 else:
                     save_lightfield(lf, tmp, progress=True)
                 with LightFieldStore.open(tmp) as store:
@@ -138,7 +155,8 @@ def depth_cmd(
 
 
 def mipmap_cmd(
-    lf_path: Annotated[Path, typer.Argument(metavar="LF", help="Light field store.")],
+    lf_path: Annotated[Path, typer.Argument(
+        metavar="LF", help="Light field store (not a .lfz: it holds no mipmap).")],
 ) -> None:
     """Build the 4D mipmap (box-prefiltered pyramid over u, v, s and t) and store it
     alongside the samples, for `lightslab render --mipmap` of minified views.
@@ -150,6 +168,13 @@ def mipmap_cmd(
         from lightslab.lightfield import MANIFEST_NAME, open_lightfield
         from lightslab.viewer import build_mipmap, save_mipmap
 
+        from ._open import is_lfz
+
+        if is_lfz(lf_path):
+            raise CliUsageError(
+                f"{lf_path}: a .lfz holds no mipmap; `lightslab render {lf_path} --camera "
+                "CAM.json --mipmap` builds one in memory, or decompress it to a store "
+                "(`lightslab decompress`) and run `lightslab mipmap` on that")
         if not (lf_path.is_dir() and (lf_path / MANIFEST_NAME).is_file()):
             raise CliUsageError(f"{lf_path}: not a light field store")
         lf = open_lightfield(lf_path)

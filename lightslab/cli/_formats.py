@@ -29,6 +29,7 @@ from lightslab.lightfield.formats import (
 
 from ._daemon import StateDirOpt, default_state_dir
 from ._errors import user_errors
+from ._open import ACCEPTED, LF_HELP, is_lfz, lfz_info, lfz_note, open_lfz, streaming_field
 from ._usage import CliUsageError, check_input, check_output, staged_output
 
 
@@ -72,17 +73,22 @@ def _slab_row(k: int, slab: LightSlab) -> list[str]:
 
 
 def info_dict(path: Path, verify: bool = False) -> dict[str, Any]:
-    """What ``info --json`` prints, for a store, a ``.lid`` file or a Stanford folder.
+    """What ``info --json`` prints, for a ``.lfz`` file, a store, a ``.lid`` file or a
+    Stanford folder.
 
     Keys: ``slabs`` (each :meth:`LightSlab.to_dict`), ``n_slabs``, ``n_images``,
     ``n_samples``, ``sample_bytes`` (uncompressed RGB), ``missing_images``,
-    ``background_rgb``, ``metadata``, ``path``, ``kind`` (``store``/``lightpack``/
+    ``background_rgb``, ``metadata``, ``path``, ``kind`` (``lfz``/``store``/``lightpack``/
     ``stanford``); for a store also ``format_version``, ``disk_bytes``, ``depth_slabs``
     (slabs with a depth channel), ``mipmap_levels`` (0: none) and, with
-    ``verify``, ``verified``.
+    ``verify``, ``verified``; for a ``.lfz`` the keys of :func:`~._open.lfz_info` (its
+    settings, stages, layout, ratio and section sizes; never a full decompression).
     """
     out: dict[str, Any] = {}
-    if path.is_dir() and (path / MANIFEST_NAME).is_file():
+    if is_lfz(path):  # read in place: the file's settings, layout and sections
+        out, source = lfz_info(path)
+        slabs, metadata, bg, missing = source.slabs, source.metadata, source.background_rgb, 0
+    elif path.is_dir() and (path / MANIFEST_NAME).is_file():
         store = LightFieldStore.open(path, mode="r")
         slabs, metadata, bg = store.slabs, store.metadata, store.background_rgb
         missing = len(store.missing_images())
@@ -103,9 +109,9 @@ def info_dict(path: Path, verify: bool = False) -> dict[str, Any]:
         slabs, metadata, bg, missing = plan.slabs, plan.metadata, plan.background_rgb, 0
         out["kind"] = "stanford"
     elif not path.exists():
-        raise FormatError(f"{path}: no such light field (store, .lid file or Stanford folder)")
+        raise FormatError(f"{path}: no such light field ({ACCEPTED})")
     else:
-        raise FormatError(f"{path}: not a light field store, .lid file or Stanford folder")
+        raise FormatError(f"{path}: not a light field ({ACCEPTED})")
     n_samples = int(sum(math.prod(s.shape) for s in slabs))
     return {
         "slabs": [s.to_dict() for s in slabs],
@@ -145,14 +151,52 @@ def _print_summary(console: Console, title: str, info: dict[str, Any]) -> None:
     elif source:  # a simulated or decompressed store names its source in words
         console.print(f"source: {source}")
     console.print(f"background: {tuple(info['background_rgb'])}")
-    if "depth_slabs" in info:  # a store: the optional channels
+    if info.get("kind") == "lfz":
+        _print_lfz(console, info)
+    elif "depth_slabs" in info:  # a store: the optional channels
         depth = info["depth_slabs"]
         console.print("depth: " + (f"slabs {depth}" if depth else
                                    "none (`lightslab depth` computes it)")
                       + f"; mipmap: {info['mipmap_levels'] or 'none'}"
                       + (" levels" if info["mipmap_levels"] else ""))
-    if info.get("verified"):
+    if info.get("verified") and info.get("kind") != "lfz":
         console.print("[green]every image's checksum verified[/]")
+
+
+def _print_lfz(console: Console, info: dict[str, Any]) -> None:
+    """The ``.lfz`` part of ``info``: settings, figures recorded, stages, layout, sections."""
+
+    def say(text: str) -> None:
+        console.print(text, soft_wrap=True)  # one line each, as scripts read them
+
+    st = info["settings"]
+    psnr = info["psnr_db"]
+    ptxt = "not recorded" if psnr is None else f"{float(psnr):.2f} dB (recorded at compression)"
+    say(f".lfz version {info['container_version']}: mode {st.get('mode', '?')}, "
+        f"{info['entropy']}; ratio {info['ratio']:.1f}:1, PSNR {ptxt}")
+    for j, stage in enumerate(info["stages"]):
+        say(f"stage {j}: tile {'x'.join(map(str, stage['tile']))} (V x U x T x S), "
+            f"{stage['n_codewords']} codewords, {stage['index_bytes']}-byte indices")
+    p = info["prediction"]
+    if p is not None:
+        say(f"prediction: {sum(p['n_refs'])} {p['ref_codec']} reference views, blocks "
+            f"of {p['block_uv']} x {p['block_uv']} views x {p['block_st']} x "
+            f"{p['block_st']} st px, {p['n_disp']} disparities, phase step "
+            f"{p['phase_step'] / 4:g} px")
+    depth = info["depth_slabs"]
+    say("depth: " + (f"slabs {depth}" if depth else "none"))
+    say(f"layout: {info['layout']} (read in place: random access, no full decompression)")
+    table = Table(title="sections")
+    for col in ("section", "count", "stored KB", "raw KB", "% of file"):
+        table.add_column(col, justify="left" if col == "section" else "right")
+    table.add_row("header", "1", f"{info['header_bytes'] / 1e3:.1f}", "",
+                  f"{100 * info['header_bytes'] / info['file_bytes']:.1f}")
+    for row in info["sections"]:
+        table.add_row(row["section"], str(row["count"]), f"{row['stored_bytes'] / 1e3:.1f}",
+                      f"{row['raw_bytes'] / 1e3:.1f}",
+                      f"{100 * row['stored_bytes'] / info['file_bytes']:.1f}")
+    console.print(table)
+    say("[green]every section's checksum verified (always, on reading a .lfz)[/]")
 
 
 def register(app: typer.Typer) -> None:
@@ -190,7 +234,8 @@ def register(app: typer.Typer) -> None:
             str,
             typer.Argument(
                 metavar="SCAN|LF",
-                help="A daemon scan id (looked up in STATE_DIR's journal) or a light field store.",
+                help="A daemon scan id (looked up in STATE_DIR's journal), a light field "
+                "store or a .lfz file (decoded view by view: random access, bounded memory).",
             ),
         ],
         fmt: Annotated[
@@ -227,8 +272,9 @@ def register(app: typer.Typer) -> None:
         progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
         state_dir: StateDirOpt = None,
     ) -> None:
-        """Export a store or a scan: its slabs (Stanford folder, lightpack .lid) or its raw
-        captures with poses (nerfstudio transforms.json, COLMAP text model).
+        """Export a store, a .lfz or a scan: its slabs (Stanford folder, lightpack .lid) or
+        its raw captures with poses (nerfstudio transforms.json, COLMAP text model; scans
+        only).
 
         A new --out folder is written under a temporary name and renamed when complete.
 
@@ -240,6 +286,11 @@ def register(app: typer.Typer) -> None:
             if jpeg_quality < 1 or jpeg_quality > 100:
                 raise CliUsageError(f"--jpeg-quality must lie in 1..100, got {jpeg_quality}")
             lf = resolve_scan(scan, state_dir or default_state_dir())
+            lfz = is_lfz(lf)
+            if lfz and fmt in (ExportFormat.nerfstudio, ExportFormat.colmap):
+                raise CliUsageError(f"{lf}: --format {fmt.value} exports a scan's raw captures; "
+                                    "a .lfz holds only the slabs (use --format stanford or "
+                                    "lightpack)")
             if fmt in (ExportFormat.nerfstudio, ExportFormat.colmap):
                 if image_format is not None or slab is not None:
                     raise CliUsageError(
@@ -250,7 +301,12 @@ def register(app: typer.Typer) -> None:
                 result = export_scan(lf, out, dataset, overwrite=overwrite, progress=progress)
                 typer.echo(result.summary())
                 return
-            field = open_lightfield(lf, verify=True)
+            if lfz:  # each view decoded as it is written: never the whole field at once
+                source = open_lfz(lf)[0]
+                field = streaming_field(source)
+                Console(stderr=True, soft_wrap=True).print(lfz_note(lf, source))
+            else:
+                field = open_lightfield(lf, verify=True)
             n_slabs = len(field.slabs)
             if fmt is ExportFormat.stanford and slab is None and n_slabs != 1:
                 raise CliUsageError(f"--format stanford holds one slab and {scan} has "
@@ -288,15 +344,15 @@ def register(app: typer.Typer) -> None:
 
     @app.command("info")
     def info_cmd(
-        lf: Annotated[
-            Path, typer.Argument(help="Light field store (or a .lid file or Stanford folder).")
-        ],
+        lf: Annotated[Path, typer.Argument(metavar="LF", help=LF_HELP)],
         as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
         verify: Annotated[
-            bool, typer.Option("--verify", help="Also check every image's checksum (store).")
+            bool, typer.Option("--verify", help="Also check every image's checksum (store; "
+                               "a .lfz's sections are always checked).")
         ] = False,
     ) -> None:
-        """Summarise a light field: slabs, sample counts, sizes, provenance.
+        """Summarise a light field: slabs, sample counts, sizes, provenance; for a .lfz
+        also its settings, recorded ratio and PSNR, layout and the size of each section.
 
         Example:
         lightslab info scan.lf --verify

@@ -12,14 +12,14 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from lightslab.lightfield import PinholeCamera
-from lightslab.lightfield.formats import load_lightfield
+from lightslab.lightfield import LightField, PinholeCamera, VQSource
 from lightslab.viewer import orbit_cameras, render_camera, render_uv_view, write_image, write_video
 
 from ._errors import user_errors
+from ._open import LF_HELP, has_depth, lfz_note, open_any
 from ._usage import CliUsageError, check_input, check_output, staged_output
 
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # one line per message, never wrapped
 
 
 class ModeChoice(StrEnum):
@@ -29,13 +29,20 @@ class ModeChoice(StrEnum):
     depth = "depth"
 
 
+def _open(lf_path: Path) -> LightField | VQSource:
+    """The light field to render; a .lfz is read in place, and the line says its layout."""
+    lf = open_any(lf_path)
+    if isinstance(lf, VQSource):
+        console.print(lfz_note(lf_path, lf))
+    return lf
+
+
 def register(app: typer.Typer) -> None:
     app.command("render")(render_cmd)
     app.command("orbit")(orbit_cmd)
 
 
-LfArg = Annotated[Path, typer.Argument(
-    metavar="LF", help="Light field: a store folder, a lightpack .lid or a Stanford folder.")]
+LfArg = Annotated[Path, typer.Argument(metavar="LF", help=LF_HELP)]
 ModeOpt = Annotated[ModeChoice, typer.Option(
     "--mode", help="How samples are interpolated: nearest (the nearest ray), uv (bilinear "
     "between uv samples), uvst (quadrilinear, the smoothest) or depth (uv samples reprojected "
@@ -59,7 +66,8 @@ def render_cmd(
         "--aperture", min=1, help="Synthetic aperture: average N x N uv samples.")] = 1,
     mipmap: Annotated[bool, typer.Option(
         "--mipmap", help="With --camera: prefilter through the 4D mipmap (the stored one, "
-        "see `lightslab mipmap`, else built now) so minified views do not alias.")] = False,
+        "see `lightslab mipmap`, else built now; for a .lfz built now from its decoded "
+        "samples) so minified views do not alias.")] = False,
 ) -> None:
     """Render one view: a pinhole camera (--camera) or a uv-plane position (--uv R C).
 
@@ -74,10 +82,13 @@ def render_cmd(
             check_input(camera, "camera file", "--camera")
         if mipmap and camera is None:
             raise CliUsageError("--mipmap applies to --camera views (a --uv view is never minified)")
-        lf = load_lightfield(lf_path)
-        if mode is ModeChoice.depth and not lf.has_depth:
+        lf = _open(lf_path)
+        if mode is ModeChoice.depth and not has_depth(lf):
             raise CliUsageError(f"{lf_path} has no depth channel; compute it first with: "
                                 f"lightslab depth {lf_path}")
+        if mipmap and isinstance(lf, VQSource):
+            console.print(f"--mipmap: {lf_path} holds no mipmap; building one in memory from "
+                          "its decoded samples")
         if uv is not None and slab >= len(lf.slabs):
             raise CliUsageError(f"--slab {slab}: {lf_path} has {len(lf.slabs)} slab(s), "
                                 f"0..{len(lf.slabs) - 1}")
@@ -121,7 +132,10 @@ def orbit_cmd(
         if out.suffix.lower() == ".mp4" and shutil.which("ffmpeg") is None:
             raise CliUsageError(f"--out {out}: writing .mp4 needs ffmpeg on PATH; "
                                 "install it or give a .gif name")
-        lf = load_lightfield(lf_path)
+        lf = _open(lf_path)
+        if mode is ModeChoice.depth and not has_depth(lf):
+            raise CliUsageError(f"{lf_path} has no depth channel; compute it first with: "
+                                f"lightslab depth {lf_path}")
         cams = orbit_cameras(lf, frames, size)
         video = np.empty((len(cams), size, size, 3), np.uint8)
         t0 = time.perf_counter()

@@ -50,8 +50,10 @@ STEPS: tuple[Step, ...] = (
     Step("viewer", None, []),
     # the rate-distortion benchmark against the peers (and its speeds of every file) takes
     # many minutes even with its own --quick: the full run only; --quick has the .lfz
-    # layouts' render times from report_compression. Its plots go beside the report.
-    Step("compression", None, []),
+    # layouts' render times from report_compression. Its plots go beside the report. Every
+    # test set takes hours; the report runs Lego as shipped, the dragon and the sim field
+    # (`benchmarks/compression.py` alone runs them all).
+    Step("compression", None, ["--sets", "lego17,dragon,sim"]),
     Step("compression_views", None, []),
     Step("scan", None, []),
 )

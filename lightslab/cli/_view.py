@@ -28,9 +28,11 @@ def register(app: typer.Typer) -> None:
 
 def viewer_data_for(path: Path) -> ViewerData:
     """What ``path`` holds, as the page reads it: a ``.lfz`` file's VQ form (entropy-decoded
-    here: the paper's stage 1), a store folder (re-read as it fills in, so a scan in
-    progress shows its views as they arrive), or any other light field ``load_lightfield``
-    reads (lightpack ``.lid``, Stanford folder)."""
+    here: the paper's stage 1) with the depth it carries, a store folder (re-read as it
+    fills in, so a scan in progress shows its views as they arrive; its depth channel once
+    ``lightslab depth`` wrote one), or any other light field ``load_lightfield`` reads
+    (lightpack ``.lid``, Stanford folder). The page offers mode ``depth`` where there is
+    depth."""
     if not path.exists():
         raise ViewerDataError(f"{path}: no such file or folder", 404)
     try:
@@ -71,7 +73,8 @@ def view_cmd(
 ) -> None:
     """Serve the browser viewer (WebGL2) for one light field and print its URL.
 
-    Serves until Ctrl-C.
+    Modes nearest, uv, uvst, and depth where the light field carries a depth channel
+    (`lightslab depth LF`). Serves until Ctrl-C.
 
     Example:
     lightslab view scan.lfz --port 8770
@@ -86,8 +89,12 @@ def view_cmd(
         sock = _bind(host, port)
         port = int(sock.getsockname()[1])
         m = data.manifest()
+        n_depth = sum(bool(s.get("depth")) for s in m["slabs"])
+        depth = (f", depth on {n_depth} slab(s) ({m['depth_bytes'] / 2**20:.1f} MiB when shown)"
+                 if n_depth else ", no depth")
         console.print(f"{m['name']}: {m['layout']}, {len(m['slabs'])} slab(s), "
-                      f"{m['views_in']} of {m['views_total']} views, {m['bytes'] / 2**20:.1f} MiB to load")
+                      f"{m['views_in']} of {m['views_total']} views, {m['bytes'] / 2**20:.1f} MiB to load"
+                      f"{depth}")
         # the URL on stdout alone, so scripts can read it
         print(f"http://{host}:{port}/", flush=True)
     server = uvicorn.Server(uvicorn.Config(viewer_app(lambda: data), log_level="warning"))

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from lightslab.lightfield import LightField, LightslabError, VQSource, unpack_rgb
+from lightslab.lightfield import LightField, LightslabError, Tile, VQSource, unpack_rgb
 
 from ._container import _PRE, read_lfz, save_lfz
-from ._predict import build_prediction, prediction_stats, residual_field
+from ._predict import Prediction, build_prediction, prediction_stats, residual_field
 from ._settings import CompressionSettings
 from ._vqcodec import (
     Progress,
@@ -47,6 +45,7 @@ class CompressResult:
     times_s: dict[str, float] = field(default_factory=dict)
     n_train: int = 0
     mse: float = math.nan
+    notes: list[str] = field(default_factory=list)  # what a target search has to say
 
     @property
     def psnr_db(self) -> float:
@@ -64,6 +63,15 @@ class CompressResult:
 
 def raw_bytes(lf: LightField | VQSource) -> int:
     return 3 * int(sum(int(np.prod(s.shape)) for s in lf.slabs))
+
+
+def fit_tile(tile: Tile, lf: LightField) -> Tile:
+    """``tile`` cut to the smallest slab's grid along each axis: a tile taller or wider
+    than the grid would be padding by edge replication (a 1 x N grid with 2-view-tall
+    tiles codes every view twice), so a slab of 1 x 17 views codes (1, U, T, S) tiles."""
+    dims = np.min([s.shape for s in lf.slabs], axis=0)
+    V, U, T, S = (int(min(t, d)) for t, d in zip(tile, dims, strict=True))
+    return (V, U, T, S)
 
 
 def _shifts(lf: LightField, settings: CompressionSettings) -> tuple[list[Any], list[Any]]:
@@ -98,34 +106,71 @@ def compress_lightfield(
     file is byte-identical either way.
     """
     s = settings or CompressionSettings()
+    prep = prepare(lf, s, progress)
+    tr = train(prep, s, progress)
+    t1 = time.perf_counter()
+    indices = (warp_indices(prep) if s.mode == "warp" else
+               encode_all(prep.tf, tr.codebooks, s, scheduler, progress, tr.code_bits))
+    return finish(prep, s, tr, indices, out, measure,
+                  {"train": tr.train_s, "encode": time.perf_counter() - t1})
+
+
+@dataclass
+class Prepared:
+    """What a compression builds before training: the prediction (predictive modes; it
+    depends only on the reference and block settings) and the tiles of what is coded."""
+
+    lf: LightField
+    tf: TiledField
+    pred: Prediction | None
+    times_s: dict[str, float]
+
+
+def prepare(lf: LightField, s: CompressionSettings, progress: Progress | None = None,
+            pred: Prediction | None = None) -> Prepared:
+    """The prediction (``pred``, when given, is reused: it must come from
+    :func:`build_prediction` with the same reference and block settings) and the tiling."""
     t0 = time.perf_counter()
-    pred = None
     coded = lf
     if s.predicts:
-        if progress:
-            progress("predict", 0, 1)
-        pred = build_prediction(lf, s)
+        if pred is None:
+            if progress:
+                progress("predict", 0, 1)
+            pred = build_prediction(lf, s)
+            if progress:
+                progress("predict", 1, 1)
         coded = residual_field(lf, pred)
-        if progress:
-            progress("predict", 1, 1)
     t_pred = time.perf_counter() - t0 if pred is not None else 0.0
     shift_row, shift_col = _shifts(coded, s)
-    tf = TiledField(coded, s.tile, shift_row, shift_col)
-    if s.mode == "warp":  # no residual: one all-zero codeword, which fetches skip
-        tr = TrainResult([np.zeros((1, int(np.prod(s.tile)), 3), np.int16)], 0.0, 0)
-        t1 = time.perf_counter()
-        indices = [[np.zeros(tf.grids[k], np.uint16) for k in range(len(lf.slabs))]]
-    else:
-        tr = train_codebooks(tf, s, progress)
-        t1 = time.perf_counter()
-        indices = encode_all(tf, tr.codebooks, s, scheduler, progress, tr.code_bits)
+    tf = TiledField(coded, fit_tile(s.tile, lf), shift_row, shift_col)
+    return Prepared(lf, tf, pred, {"predict": t_pred, "shear": time.perf_counter() - t0 - t_pred})
+
+
+def train(prep: Prepared, s: CompressionSettings, progress: Progress | None = None
+          ) -> TrainResult:
+    """The codebooks of every stage (``warp``: one all-zero codeword, which fetches skip)."""
+    if s.mode == "warp":
+        return TrainResult([np.zeros((1, int(np.prod(prep.tf.tile)), 3), np.int16)], 0.0, 0)
+    return train_codebooks(prep.tf, s, progress)
+
+
+def warp_indices(prep: Prepared) -> list[list[Any]]:
+    """``warp``'s one stage: index 0 (the zero codeword) everywhere."""
+    return [[np.zeros(prep.tf.grids[k], np.uint16) for k in range(len(prep.lf.slabs))]]
+
+
+def finish(prep: Prepared, s: CompressionSettings, tr: TrainResult, indices: list[list[Any]],
+           out: str | Path, measure: bool = True, times_s: dict[str, float] | None = None,
+           ) -> CompressResult:
+    """Assemble the source from trained codebooks and indices, measure it (``measure``)
+    and write ``out``: the same bytes for the same settings, indices and data."""
     t2 = time.perf_counter()
+    lf, tf, pred = prep.lf, prep.tf, prep.pred
+    s = s.with_(tile=tf.tile)  # the header records the tile coded (see fit_tile)
     meta = dict(lf.metadata)
     source = build_source(tf, tr.codebooks, indices, meta,
                           prediction=pred.view if pred is not None else None)
     m = mse(lf, source) if measure else math.nan
-    times = {"train": tr.train_s, "predict": t_pred, "shear": t1 - t0 - tr.train_s - t_pred,
-             "encode": t2 - t1}
     # only deterministic figures go into the file (same settings + data -> same bytes)
     stats: dict[str, Any] = {"psnr_db": psnr_from_mse(m) if measure else None,
                              "mse": m if measure else None, "n_train": tr.n_train}
@@ -137,11 +182,10 @@ def compress_lightfield(
                     depth=getattr(lf, "depth", None))
     if getattr(lf, "depth", None) is not None:  # the returned source carries it as read_lfz's
         object.__setattr__(source, "depth", lf.depth)
-    t3 = time.perf_counter()
-    return CompressResult(
-        source, Path(out), size, raw_bytes(lf), s,
-        {**times, "write": t3 - t2, "total": t3 - t0}, tr.n_train, m,
-    )
+    times = {**prep.times_s, "train": 0.0, "encode": 0.0, **(times_s or {}),
+             "write": time.perf_counter() - t2}
+    times["total"] = sum(times.values())
+    return CompressResult(source, Path(out), size, raw_bytes(lf), s, times, tr.n_train, m)
 
 
 def load_lfz(path: str | Path) -> VQSource:
@@ -217,18 +261,11 @@ def candidate_settings(base: CompressionSettings) -> list[CompressionSettings]:
     return out
 
 
-def _sizes(s: CompressionSettings) -> tuple[int, ...]:
-    return s.stage_codebooks
+class TargetError(LightslabError, ValueError):
+    """A compression target (ratio, PSNR, time budget) that cannot be met."""
 
 
-def _family(s: CompressionSettings) -> tuple[Any, ...]:
-    d = s.to_dict()
-    d.pop("codebook")
-    d.pop("codebook2")
-    return tuple(sorted((k, str(v)) for k, v in d.items()))
-
-
-class RatioError(LightslabError, ValueError):
+class RatioError(TargetError):
     """A ``target_ratio`` no setting can reach."""
 
 
@@ -239,51 +276,3 @@ def max_ratio(lf: LightField | VQSource) -> float:
     geometry = json.dumps([s.to_dict() for s in lf.slabs], separators=(",", ":"))
     return raw_bytes(lf) / (_PRE.size + len(geometry.encode()))
 
-
-def compress_to_ratio(
-    lf: LightField,
-    out: str | Path,
-    target_ratio: float,
-    base: CompressionSettings | None = None,
-    scheduler: str | Any | None = None,
-    progress: Progress | None = None,
-    candidates: list[CompressionSettings] | None = None,
-) -> tuple[CompressResult, list[dict[str, Any]]]:
-    """Best PSNR among :func:`candidate_settings` whose file reaches ``target_ratio``:1.
-
-    Candidates that differ only in codebook sizes form a family, tried from the smallest
-    codebook up; once one misses the ratio its bigger siblings are skipped (a bigger
-    codebook does not make a smaller file). Raises ValueError when none reaches the ratio.
-    Returns the chosen result (written to ``out``) and every tried candidate's figures.
-    """
-    if not target_ratio > 1.0:
-        raise RatioError(f"target ratio must exceed 1 (raw bytes / file bytes), got {target_ratio:g}")
-    bound = max_ratio(lf)
-    if target_ratio > bound:  # refused before any training
-        raise RatioError(f"no setting reaches {target_ratio:g}:1: a .lfz file of this light "
-                         f"field ({raw_bytes(lf) / 1e6:.1f} MB raw) holds at least its "
-                         f"header, so it reaches at most {bound:.0f}:1")
-    cands = candidates or candidate_settings(base or CompressionSettings())
-    tried: list[dict[str, Any]] = []
-    best: tuple[float, CompressResult] | None = None
-    missed: dict[tuple[Any, ...], tuple[int, ...]] = {}  # family -> smallest sizes that missed
-    with tempfile.TemporaryDirectory() as tmp:
-        for i, s in enumerate(cands):
-            family = _family(s)
-            if family in missed and _sizes(s) > missed[family]:
-                continue
-            r = compress_lightfield(lf, Path(tmp) / f"c{i}.lfz", s, scheduler, progress)
-            if r.ratio < target_ratio:
-                missed[family] = min(missed.get(family, _sizes(s)), _sizes(s))
-            p = r.psnr_db
-            tried.append({"settings": s.to_dict(), "ratio": r.ratio, "psnr_db": p})
-            if r.ratio >= target_ratio and (best is None or p > best[0]):
-                best = (p, r)
-        if best is None:
-            top = max(t["ratio"] for t in tried) if tried else 0.0
-            raise RatioError(
-                f"no mode reaches {target_ratio}:1 (the smallest file gave {top:.1f}:1)")
-        chosen = best[1]
-        shutil.copyfile(chosen.path, out)  # the same bytes: compression is deterministic
-    chosen.path = Path(out)
-    return chosen, tried

@@ -327,9 +327,35 @@ def _slabs(header: Header, name: str) -> list[LightSlab]:
     return out
 
 
+#: The kind of each section label :func:`read_lfz` reads, for :func:`read_lfz_sections`.
+SECTION_KINDS = {"codebook": "codebooks", "indices": "indices", "reference": "reference views",
+                 "prediction": "prediction entries", "depth": "depth"}
+
+
+def read_lfz_sections(path: str | Path) -> tuple[VQSource, Header, list[dict[str, Any]]]:
+    """:func:`read_lfz`, plus the bytes per kind of section, in file order of first
+    appearance: ``section`` (one of :data:`SECTION_KINDS`' values), ``count``,
+    ``stored_bytes`` (entropy coded, with the 24-byte framing) and ``raw_bytes``."""
+    source, header, read = _read(Path(path))
+    rows: dict[str, dict[str, Any]] = {}
+    for label, stored, raw in read:
+        kind = SECTION_KINDS[label.split()[0]]
+        row = rows.setdefault(kind, {"section": kind, "count": 0, "stored_bytes": 0,
+                                     "raw_bytes": 0})
+        row["count"] += 1
+        row["stored_bytes"] += stored
+        row["raw_bytes"] += raw
+    return source, header, list(rows.values())
+
+
 def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
     """Load (entropy-decode) a ``.lfz`` file into a :class:`VQSource` ready for rendering."""
-    p = Path(path)
+    source, header, _ = _read(Path(path))
+    return source, header
+
+
+def _read(p: Path) -> tuple[VQSource, Header, list[tuple[str, int, int]]]:
+    """:func:`read_lfz`, also listing each section as (label, stored bytes, raw bytes)."""
     name = str(p)
     data = p.read_bytes()
     header, pos = parse_header(data, name)
@@ -341,6 +367,7 @@ def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
                        f"file has {len(data)})")
     slabs = _slabs(header, name)
     end = len(data) - _END.size
+    read: list[tuple[str, int, int]] = []
 
     def section(label: str, want: int, entropy: str | None = None) -> bytes:
         nonlocal pos
@@ -353,6 +380,7 @@ def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
                            if rlen != want else f"{name}: truncated in section {label}")
         comp = data[pos : pos + clen]
         pos += clen
+        read.append((label, _SEC.size + clen, rlen))
         if zlib.crc32(comp) != ccrc:
             raise LfzError(f"{name}: checksum mismatch in section {label} (file corrupt)")
         try:
@@ -403,7 +431,7 @@ def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
         raise LfzError(f"{name}: inconsistent sections: {exc}") from exc
     # the depth channel rides on the source (renderers read ``getattr(src, "depth", None)``)
     object.__setattr__(source, "depth", depth)
-    return source, header
+    return source, header, read
 
 
 def _depth_sections(

@@ -40,11 +40,28 @@ class RefCodecError(LightslabError, ValueError):
 
 
 def ref_positions(n: int, spacing: int) -> NDArray[np.int64]:
-    """uv indices of the reference views along one axis: the centre of each run of
-    ``spacing`` views (the last run may be shorter)."""
-    start = np.arange(0, n, spacing)
-    end = np.minimum(start + spacing, n) - 1
-    return ((start + end + 1) // 2).astype(np.int64)
+    """uv indices of the reference views along an axis of ``n`` views: the centre (rounded
+    up) of each of ``k`` runs of consecutive views.
+
+    On a multiple of ``spacing`` the runs are the ``spacing``-view runs, so the farthest
+    view is ``spacing // 2`` from its reference. Any other ``n`` keeps that bound with as
+    few references as it allows: ``k = n // spacing`` runs when each then holds at most
+    ``2 * (spacing // 2) + 1`` views (a 17-view axis at spacing 8: two runs, 8 and 9 views,
+    references 4 and 12), else ``ceil(n / spacing)``. Runs differ in length by at most one
+    view, the longer ones last, so the leading references sit where the nearest multiple
+    grid puts them.
+    """
+    if n < 1 or spacing < 1:
+        raise ValueError(f"ref_positions: need n >= 1 views and spacing >= 1, got {n}, {spacing}")
+    longest = 2 * (spacing // 2) + 1
+    k = n // spacing
+    if k < 1 or -(-n // k) > longest:
+        k = -(-n // spacing)
+    q, r = divmod(n, k)
+    length = np.full(k, q, dtype=np.int64)
+    length[k - r:] += 1
+    start = np.concatenate([[0], np.cumsum(length)[:-1]])
+    return (start + length // 2).astype(np.int64)
 
 
 def encode_ref(img_rgb: NDArray[np.uint8], quality: int) -> bytes:

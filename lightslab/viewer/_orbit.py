@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lightslab.lightfield import F64, LightField, PinholeCamera, look_at
+from lightslab.lightfield import F64, LightField, PinholeCamera, SampleSource, look_at
 
 from ._render import RenderError
 
@@ -21,8 +21,9 @@ def _fit_focal(eye: F64, T: F64, corners: F64, size: int) -> float:
     return 0.5 * size / (1.08 * max(tan_max, 1e-6))
 
 
-def orbit_cameras(lf: LightField, frames: int, size: int = 256) -> list[PinholeCamera]:
-    """``frames`` square pinhole cameras of ``size`` pixels.
+def orbit_cameras(lf: LightField | SampleSource, frames: int, size: int = 256) -> list[PinholeCamera]:
+    """``frames`` square pinhole cameras of ``size`` pixels (only ``lf.slabs`` is read: a
+    light field or any sample source, such as a ``.lfz``'s).
 
     One finite slab: a circle on the uv plane (radius 30 % of the uv quad's half-extent)
     looking at the st quad's centre. Several slabs: a circle through the slabs' uv

@@ -1,5 +1,6 @@
 """The browser viewer's HTTP side: the page's static files and the API of
-``docs/viewer-api.md`` over a light field, a ``.lfz`` file's VQ form or a scan in progress.
+``docs/viewer-api.md`` over a light field, a ``.lfz`` file's VQ form or a scan in progress,
+with the per-sample depth of mode ``depth`` where the light field carries it.
 
 The server does the paper's stage 1 (whoever builds a :class:`SourceData` has already read
 and entropy-decoded the file); what it sends is the compressed form itself, which the page
@@ -29,8 +30,11 @@ from lightslab.lightfield import (
     LightFieldStore,
     LightSlab,
     LightslabError,
+    SlabDepth,
     VQSource,
 )
+
+from . import _kernels as kn
 
 API_FORMAT = "lightslab-web"
 API_VERSION = 1
@@ -55,6 +59,20 @@ class ViewerData(Protocol):
     def indices(self, j: int, k: int) -> bytes: ...
     def refs(self, k: int) -> bytes: ...
     def entries(self, k: int) -> bytes: ...
+    def depth(self, k: int) -> bytes: ...
+
+
+def depth_model() -> dict[str, Any]:
+    """The constants of the CPU kernel's mode ``depth`` (``_kernels._depth_sample``) that the
+    page's shader repeats, so both draw the same image."""
+    return {"fixed_point_iters": int(kn.DEPTH_FIXED_POINT_ITERS),
+            "vis_sigma": float(kn.DEPTH_VIS_SIGMA)}
+
+
+def depth_bytes(d: SlabDepth) -> bytes:
+    """One slab's depth as the API sends it: float32 little-endian ``(NV, NU, NT, NS, 2)``,
+    (disparity, confidence) per sample."""
+    return np.ascontiguousarray(np.stack([d.disparity, d.confidence], axis=-1), "<f4").tobytes()
 
 
 def _quad(q: Any) -> dict[str, Any]:
@@ -67,8 +85,10 @@ def _quad(q: Any) -> dict[str, Any]:
     }
 
 
-def slab_json(slab: LightSlab, captured: NDArray[np.bool_] | None = None) -> dict[str, Any]:
-    """One slab's geometry as the page needs it (see ``docs/viewer-api.md``)."""
+def slab_json(slab: LightSlab, captured: NDArray[np.bool_] | None = None,
+              has_depth: bool = False) -> dict[str, Any]:
+    """One slab's geometry as the page needs it (see ``docs/viewer-api.md``); ``has_depth``:
+    ``api/depth/{k}.bin`` serves its per-sample depth."""
     (su, ou), (sv, ov) = slab.uv_index_affine()
     (ss, os_), (st, ot) = slab.st_index_affine()
     nv, nu = slab.shape[:2]
@@ -84,6 +104,7 @@ def slab_json(slab: LightSlab, captured: NDArray[np.bool_] | None = None) -> dic
         "disparity_steps": list(slab.disparity_steps()),
         "uv_side_of_st": float(slab.uv.centroid_xyzw() @ slab.st.plane),
         "captured": "".join("1" if b else "0" for b in mask.ravel()),
+        "depth": bool(has_depth),
     }
 
 
@@ -95,6 +116,12 @@ def _index(i: int, n: int, what: str) -> int:
 
 def _u16(a: NDArray[np.integer]) -> bytes:
     return np.ascontiguousarray(a, dtype="<u2").tobytes()
+
+
+def _no_depth(name: str, k: int) -> ViewerDataError:
+    return ViewerDataError(
+        f"{name}: slab {k} has no depth channel (run `lightslab depth` on the light field; "
+        "mode depth needs it)", 404)
 
 
 def _views(slab: LightSlab, views: list[int] | None) -> list[tuple[int, int]] | None:
@@ -127,15 +154,25 @@ class SourceData:
                 body = self._cache[key] = make()
             return body
 
+    def _depths(self) -> list[SlabDepth | None]:
+        # a LightField's own channel, or the one read_lfz attaches to a VQSource
+        d = getattr(self.source, "depth", None)
+        per = list(d) if d is not None else []
+        return per + [None] * (len(self.source.slabs) - len(per))
+
     def manifest(self) -> dict[str, Any]:
         src = self.source
         n_views = sum(s.shape[0] * s.shape[1] for s in src.slabs)
+        depths = self._depths()
         out: dict[str, Any] = {
             "format": API_FORMAT, "version": API_VERSION, "name": self.name,
             "kind": "vq" if isinstance(src, VQSource) else "raw", "layout": self.layout,
             "background_rgb": [int(c) for c in src.background_rgb], "live": False,
             "revision": 0, "views_in": n_views, "views_total": n_views,
-            "slabs": [slab_json(s) for s in src.slabs], "stages": [], "prediction": None,
+            "slabs": [slab_json(s, has_depth=d is not None) for s, d in zip(src.slabs, depths, strict=True)],
+            "stages": [], "prediction": None,
+            "depth_bytes": int(sum(8 * d.disparity.size for d in depths if d is not None)),
+            "depth_model": depth_model(),
         }
         if isinstance(src, LightField):
             out["bytes"] = int(sum(3 * np.prod(s.shape) for s in src.slabs))
@@ -200,6 +237,12 @@ class SourceData:
         e = pred.entries[_index(k, len(pred.entries), "slab")]
         return self._cached(("ent", k), lambda: _u16(e))
 
+    def depth(self, k: int) -> bytes:
+        d = self._depths()[_index(k, len(self.source.slabs), "slab")]
+        if d is None:
+            raise _no_depth(self.name, k)
+        return self._cached(("depth", k), lambda: depth_bytes(d))
+
 
 @dataclass
 class StoreData:
@@ -231,14 +274,17 @@ class StoreData:
         total = sum(m.size for m in masks)
         got = sum(int(m.sum()) for m in masks)
         live = self.live and got < total and not store.metadata.get("complete", False)
+        has = [store.has_depth(k) for k in range(len(store.slabs))]
         return {
             "format": API_FORMAT, "version": API_VERSION, "name": self.name or self.path.name,
             "kind": "raw", "layout": "raw",
             "background_rgb": [int(c) for c in store.background_rgb], "live": bool(live),
             "revision": got, "views_in": got, "views_total": total,
             "bytes": int(sum(3 * np.prod(s.shape) for s in store.slabs)),
-            "slabs": [slab_json(s, m) for s, m in zip(store.slabs, masks, strict=True)],
+            "slabs": [slab_json(s, m, h) for s, m, h in zip(store.slabs, masks, has, strict=True)],
             "stages": [], "prediction": None,
+            "depth_bytes": int(sum(8 * np.prod(s.shape) for s, h in zip(store.slabs, has, strict=True) if h)),
+            "depth_model": depth_model(),
         }
 
     def raw(self, k: int, views: list[int] | None) -> bytes:
@@ -253,6 +299,17 @@ class StoreData:
                 raise ViewerDataError(f"{store.image_name(k, iv, iu)} is not captured yet", 404)
             out.append(store.read_image(k, iv, iu).tobytes())
         return b"".join(out)
+
+    def depth(self, k: int) -> bytes:
+        store = self._open()
+        _index(k, len(store.slabs), "slab")
+        try:
+            d = store.read_depth(k)  # checked against its checksums
+        except (ValueError, OSError) as exc:
+            raise ViewerDataError(str(exc), 422) from exc
+        if d is None:
+            raise _no_depth(self.name or self.path.name, k)
+        return depth_bytes(d)
 
     def _none(self) -> bytes:
         raise ViewerDataError(f"{self.name or self.path.name} holds raw samples, not a VQ form", 404)
@@ -350,6 +407,7 @@ def viewer_app(loader: Loader) -> Starlette:
               endpoint(lambda r: data().indices(_int(r, "j"), _int(r, "k")))),
         Route("/prediction/{k:int}/refs.bin", endpoint(lambda r: data().refs(_int(r, "k")))),
         Route("/prediction/{k:int}/entries.bin", endpoint(lambda r: data().entries(_int(r, "k")))),
+        Route("/depth/{k:int}.bin", endpoint(lambda r: data().depth(_int(r, "k")))),
         Route("/{rest:path}", not_found),
     ]
     routes: list[Any] = [Route("/", index), Route("/index.html", index), Mount("/api", routes=api)]

@@ -7,7 +7,8 @@
 //           set: callers `await ready` and then check `error` (no unhandled rejections).
 //   error   the message shown in #error, or null
 //   frame() draw now, synchronously;  pixels() the canvas RGBA, top row first
-//   info    layout, texture split and bytes, limits, whether anything was decoded on load
+//   info    layout, texture split and bytes, limits, whether anything was decoded on load,
+//           `depth`: "none" (no depth channel), "available", "loading" or "loaded"
 //   fps     frames per second of the last second of drawing
 //
 // Query parameters: ?embed=1 (only the canvas, at the view's resolution), ?api=URL (another
@@ -18,10 +19,10 @@
 import { Api } from "./api";
 import { attachControls } from "./controls";
 import { axisDirections, centroid, defaultOrbit, orbitCamera, type Orbit, type V3 } from "./geometry";
-import { buildPlan, loadData, setCaptured, textureInfo, uploadViews, type Plan } from "./plan";
+import { buildPlan, loadData, loadDepth, setCaptured, textureInfo, uploadViews, type Plan } from "./plan";
 import { Renderer, type DrawState } from "./renderer";
 import type { Limits } from "./stores";
-import type { Camera, Manifest } from "./types";
+import { hasDepth, type Camera, type Manifest } from "./types";
 import { Panel, setFps, setStatus, showError } from "./ui";
 import { formatFragment, parseFragment, parseOptions, type Fragment, type Options, type Settings } from "./view";
 
@@ -68,6 +69,7 @@ class Viewer {
   private hashTimer = 0;
   private readonly stage = document.getElementById("stage")!;
   private panel: Panel | null = null;
+  private depthLoad: Promise<void> | null = null;
 
   constructor(
     private readonly canvas: HTMLCanvasElement,
@@ -87,6 +89,7 @@ class Viewer {
   }
 
   private checkView(): void {
+    checkMode(this.frag, this.m);
     const v = this.frag.view;
     if (v.kind !== "uv") return;
     const s = this.m.slabs[v.slab];
@@ -146,7 +149,27 @@ class Viewer {
     return { ...s, partial: this.partial(), view };
   }
 
+  /** Mode depth's data, fetched the first time the mode is shown; until it is in, frames
+   * are not drawn (the last one stays), then the view is drawn. */
+  private depthReady(): boolean {
+    if (this.plan.depthLoaded) return true;
+    if (!this.depthLoad) {
+      setDepthState("loading");
+      setStatus("loading the depth…");
+      this.depthLoad = loadDepth(this.client, this.plan, (b) => setStatus(`loading the depth: ${(b / 2 ** 20).toFixed(1)} MiB`)).then(
+        () => {
+          setDepthState("loaded");
+          this.updateStatus();
+          this.dirty = true;
+        },
+        (e: unknown) => fail(e),
+      );
+    }
+    return false;
+  }
+
   frame(): void {
+    if (this.frag.settings.mode === "depth" && !this.depthReady()) return;
     const t0 = performance.now();
     const [w, h] = this.layout();
     this.renderer.draw(this.drawState(w, h));
@@ -200,6 +223,7 @@ class Viewer {
       const maxAp = Math.max(...this.m.slabs.map((s) => Math.max(s.shape[0], s.shape[1])));
       this.panel = new Panel(
         maxAp,
+        hasDepth(this.m),
         (s: Partial<Settings>) => {
           this.frag = { ...this.frag, settings: { ...this.frag.settings, ...s } };
           this.changed();
@@ -247,8 +271,9 @@ class Viewer {
     const inn = m.slabs.reduce((s, x) => s + [...(x.captured ?? "")].filter((c) => c !== "0").length, 0);
     const views = m.live || inn < total ? `${inn} of ${total} views in` : `${total} views`;
     const bytes = (textureInfo(this.plan).texture_bytes as number) / 2 ** 20;
-    setStatus(`${m.name} · ${m.layout} · ${m.slabs.length} slab(s) · ${views} · ${bytes.toFixed(1)} MiB textures`);
-    api.info = { ...api.info, views_in: inn, views_total: total, live: m.live, revision: m.revision };
+    const depth = hasDepth(m) ? ` · depth${this.plan.depthLoaded ? "" : " (loaded when shown)"}` : "";
+    setStatus(`${m.name} · ${m.layout} · ${m.slabs.length} slab(s) · ${views}${depth} · ${bytes.toFixed(1)} MiB textures`);
+    api.info = { ...api.info, ...textureInfo(this.plan), views_in: inn, views_total: total, live: m.live, revision: m.revision };
   }
 
   /** While a scan runs: fetch the manifest about once a second and only the new views. */
@@ -287,6 +312,17 @@ class Viewer {
       window.setTimeout(() => void this.poll(), 2000);
     }
   }
+}
+
+/** Mode depth needs a depth channel: say so rather than draw another mode. */
+function checkMode(f: Fragment, m: Manifest): void {
+  if (f.settings.mode === "depth" && !hasDepth(m)) {
+    throw new Error(`URL fragment mode=depth: ${m.name} has no depth channel (run \`lightslab depth\` on it)`);
+  }
+}
+
+function setDepthState(s: "none" | "available" | "loading" | "loaded"): void {
+  api.info = { ...api.info, depth: s };
 }
 
 /** The orbit of a pinhole camera: eye at its centre, looking along +z as far as the st
@@ -347,6 +383,11 @@ async function main(): Promise<void> {
   const plan = buildPlan(gl, m, lim);
   const total = m.bytes || 0;
   await loadData(client, plan, (b) => setStatus(`loading ${m.name}: ${(b / 2 ** 20).toFixed(1)}${total ? ` of ${(total / 2 ** 20).toFixed(1)}` : ""} MiB`));
+  checkMode(frag, m);
+  if (frag.settings.mode === "depth") {
+    // the first frame shows mode depth: its data belongs to the load
+    await loadDepth(client, plan, (b) => setStatus(`loading the depth: ${(b / 2 ** 20).toFixed(1)} MiB`));
+  }
   const renderer = new Renderer(gl, plan);
   api.info = {
     name: m.name,
@@ -357,6 +398,7 @@ async function main(): Promise<void> {
     decoded_on_load: false,
     stages: plan.stages.map((st, j) => ({ tile: st.tile, n_codewords: m.stages[j]!.n_codewords, skipped_all_zero: st.zero })),
     prediction: plan.pred !== null,
+    depth: plan.depthLoaded ? "loaded" : plan.dep ? "available" : "none",
     limits: lim,
     hardware_limits: hw,
     ...textureInfo(plan),

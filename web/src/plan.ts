@@ -1,10 +1,10 @@
 // What goes into GPU memory: the compressed form itself (stage 2 of the paper's decoding
-// runs in the fragment shader), or the raw st images. Builds the stores within the limits,
-// downloads every array and uploads it.
+// runs in the fragment shader), or the raw st images, and, on demand, the per-sample depth
+// of mode depth. Builds the stores within the limits, downloads every array and uploads it.
 
 import { Api } from "./api";
 import { LimitError, Store, type Limits } from "./stores";
-import type { Manifest } from "./types";
+import { hasDepth, type Manifest } from "./types";
 
 export interface StagePlan {
   tile: [number, number, number, number]; // V, U, T, S
@@ -40,6 +40,11 @@ export interface Plan {
   capOff: number[]; // per slab: captured flags (one per view) in the table store
   stages: StagePlan[];
   pred: PredPlan | null;
+  /** (disparity, confidence) per sample of the slabs with depth, float32; planned (its
+   * texture units reserved) with the rest but downloaded only when mode depth is shown */
+  dep: Store | null;
+  depBase: number[]; // per slab: first sample in the depth store, -1 without depth
+  depthLoaded: boolean;
   stores: Store[];
 }
 
@@ -126,7 +131,15 @@ export function buildPlan(gl: WebGL2RenderingContext, m: Manifest, lim: Limits):
     }
   }
   const tabStore = new Store(gl, "tab", "i32", tab.length, lim);
-  const stores = [images, cb, idx, ent, tabStore].filter((s): s is Store => s !== null);
+  let depN = 0;
+  const depBase = slabs.map((s) => {
+    if (s.depth !== true) return -1;
+    const o = depN;
+    depN += prod(s.shape);
+    return o;
+  });
+  const dep = hasDepth(m) ? new Store(gl, "dep", "f32x2", depN, lim) : null;
+  const stores = [images, cb, idx, ent, tabStore, dep].filter((s): s is Store => s !== null);
   const units = stores.reduce((s, x) => s + x.nArrays, 0);
   if (units > lim.maxUnits) {
     const mib = (stores.reduce((s, x) => s + x.bytes, 0) / 2 ** 20).toFixed(1);
@@ -136,7 +149,7 @@ export function buildPlan(gl: WebGL2RenderingContext, m: Manifest, lim: Limits):
         `are available (max texture ${lim.maxTexture}, ${lim.maxLayers} layers)`,
     );
   }
-  return { m, images, imgBase, imgElem, cb, idx, ent, tab: tabStore, tabData: Int32Array.from(tab), capOff, stages, pred, stores };
+  return { m, images, imgBase, imgElem, cb, idx, ent, tab: tabStore, tabData: Int32Array.from(tab), capOff, stages, pred, dep, depBase, depthLoaded: false, stores };
 }
 
 /** Download every array the plan needs and upload it; `progress` gets bytes so far. */
@@ -148,7 +161,7 @@ export async function loadData(api: Api, plan: Plan, progress: (bytes: number) =
     progress(got);
     return b;
   };
-  for (const s of plan.stores) s.allocate();
+  for (const s of plan.stores) if (s !== plan.dep) s.allocate();
   plan.tab.uploadLinear(0, plan.tabData);
   const { m } = plan;
   if (m.kind === "raw") {
@@ -187,6 +200,26 @@ export async function loadData(api: Api, plan: Plan, progress: (bytes: number) =
   }
 }
 
+/** Download and upload the depth of every slab that has one (`api/depth/{k}.bin`, float32
+ * (NV, NU, NT, NS, 2)); `progress` gets bytes so far. */
+export async function loadDepth(api: Api, plan: Plan, progress: (bytes: number) => void): Promise<void> {
+  const dep = plan.dep;
+  if (!dep) throw new Error(`${plan.m.name} has no depth channel (run \`lightslab depth\` on it): mode depth needs one`);
+  if (plan.depthLoaded) return;
+  if (!dep.textures.length) dep.allocate();
+  let got = 0;
+  for (let k = 0; k < plan.m.slabs.length; k++) {
+    const base = plan.depBase[k]!;
+    if (base < 0) continue;
+    const n = prod(plan.m.slabs[k]!.shape);
+    const d = new Float32Array(await api.bytes(`depth/${k}.bin`, n * 8));
+    dep.uploadLinear(base, d);
+    got += n * 8;
+    progress(got);
+  }
+  plan.depthLoaded = true;
+}
+
 /** Upload views `ids` (row-major view numbers) of raw slab `k` from `data` (n, NT, NS, 3). */
 export function uploadViews(plan: Plan, k: number, ids: number[], data: Uint8Array): void {
   const [, , nt, ns] = plan.m.slabs[k]!.shape;
@@ -206,11 +239,13 @@ export function setCaptured(plan: Plan, k: number, captured: string): void {
   plan.tab.uploadLinear(o, flags);
 }
 
+/** What is in GPU memory now (the depth store once it was loaded). */
 export function textureInfo(plan: Plan): Record<string, unknown> {
+  const stores = plan.stores.filter((s) => s !== plan.dep || plan.depthLoaded);
   return {
-    texture_bytes: plan.stores.reduce((s, x) => s + x.bytes, 0),
-    texture_arrays: plan.stores.reduce((s, x) => s + x.nArrays, 0),
-    texture_layers: plan.stores.reduce((s, x) => s + x.nLayers, 0),
-    stores: plan.stores.map((s) => s.info()),
+    texture_bytes: stores.reduce((s, x) => s + x.bytes, 0),
+    texture_arrays: stores.reduce((s, x) => s + x.nArrays, 0),
+    texture_layers: stores.reduce((s, x) => s + x.nLayers, 0),
+    stores: stores.map((s) => s.info()),
   };
 }

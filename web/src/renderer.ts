@@ -43,7 +43,7 @@ export interface DrawState {
   view: { kind: "camera"; cam: Camera } | { kind: "grid"; slab: number; fu: number; fv: number };
 }
 
-const MODE_ID: Record<Mode, number> = { nearest: 0, uv: 1, uvst: 2 };
+const MODE_ID: Record<Mode, number> = { nearest: 0, uv: 1, uvst: 2, depth: 3 };
 
 interface Program {
   prog: WebGLProgram;
@@ -76,9 +76,9 @@ export class Renderer {
     gl.enableVertexAttribArray(aPos);
     gl.vertexAttribPointer(aPos, 4, gl.FLOAT, false, 0, 0);
     gl.bindVertexArray(null);
-    // texture units: one per array, in store order
+    // texture units: one per array, in store order (also for a store not loaded yet)
     let unit = 0;
-    for (const s of plan.stores) s.units = s.textures.map(() => unit++);
+    for (const s of plan.stores) s.units = [...Array(s.nArrays).keys()].map(() => unit++);
   }
 
   /** The program of a variant, compiled on first use. */
@@ -90,7 +90,7 @@ export class Renderer {
       const prog = compile(gl, VERTEX_SHADER, fragmentShader(this.plan, v), "light-field shader");
       gl.useProgram(prog);
       for (const s of this.plan.stores) {
-        s.textures.forEach((_, a) => gl.uniform1i(gl.getUniformLocation(prog, `s_${s.name}${a}`), s.units[a]!));
+        s.units.forEach((unit, a) => gl.uniform1i(gl.getUniformLocation(prog, `s_${s.name}${a}`), unit));
       }
       p = { prog, loc: new Map() };
       this.programs.set(key, p);
@@ -116,7 +116,10 @@ export class Renderer {
     const H = gl.drawingBufferHeight;
     gl.viewport(0, 0, W, H);
     const grid = st.view.kind === "grid";
-    const fast = !grid && st.aperture <= 1 && st.disparity === 0 && !st.partial;
+    const depth = st.mode === "depth";
+    if (depth && !this.plan.depthLoaded) throw new Error("mode depth: the depth is not loaded yet");
+    // mode depth is a pinhole view (aperture ignored); its fall-back is integer when focused on st
+    const fast = depth ? st.disparity === 0 : !grid && st.aperture <= 1 && st.disparity === 0 && !st.partial;
     this.cur = this.program({ grid, mode: MODE_ID[st.mode], fast, partial: st.partial });
     gl.useProgram(this.cur.prog);
     for (const s of this.plan.stores) {

@@ -1,8 +1,8 @@
 // The fragment shader, generated for one light field: ownership of each pixel among the
-// slabs, interpolation exactly as lightslab/viewer/_kernels.py (float path _sample/_interp
-// and the integer fast paths of pinhole views focused on st), and the sample fetch of the
-// light field's layout (raw images, or VQ stages plus the four-tap view prediction) with
-// texelFetch on integer textures.
+// slabs, interpolation exactly as lightslab/viewer/_kernels.py (float path _sample/_interp,
+// the integer fast paths of pinhole views focused on st, and mode depth's _depth_sample),
+// and the sample fetch of the light field's layout (raw images, or VQ stages plus the
+// four-tap view prediction) with texelFetch on integer textures.
 
 import type { Plan } from "./plan";
 
@@ -128,12 +128,133 @@ ${taps.join("\n")}
  * them at compile time makes frames several times faster there. */
 export interface Variant {
   grid: boolean; // the view from a uv position of one slab, sampled on its st grid
-  mode: number; // 0 nearest, 1 uv, 2 uvst
-  fast: boolean; // camera view, pinhole aperture, focal plane on st: the integer paths
+  mode: number; // 0 nearest, 1 uv, 2 uvst, 3 depth
+  // modes 0-2: camera view, pinhole aperture, focal plane on st: the integer paths;
+  // mode 3: focal plane on st (its fall-back to uvst takes the integer path)
+  fast: boolean;
   partial: boolean; // some views not captured yet: their weights are dropped
 }
 
 export const variantKey = (v: Variant): string => `${+v.grid}${v.mode}${+v.fast}${+v.partial}`;
+
+/** Mode depth: _kernels._depth_sample, line by line. The four neighbouring uv samples each
+ * propose the disparity of the point they see on the ray (one fixed-point step on their
+ * own disparity map); the front-most proposal that agrees with itself and is trusted wins;
+ * each neighbour is read st-bilinearly where it sees that point, weighted by its uv
+ * weight times a visibility weight 1 / (1 + (e / sigma)^2); the result is faded to uvst
+ * (focal plane u_disparity) by 1 - confidence. A slab without depth draws uvst. */
+function depthCode(p: Plan): string {
+  const K = p.m.slabs.length;
+  const dm = p.m.depth_model ?? { fixed_point_iters: 1, vis_sigma: 0.5 };
+  if (!p.dep) throw new Error("mode depth: this light field has no depth channel");
+  return `${p.dep.glsl()}
+const int DB[${K}] = ${ints(p.depBase)};
+const int DEPTH_ITERS = ${Math.trunc(dm.fixed_point_iters)};
+const float VIS_SIGMA = ${dm.vis_sigma.toPrecision(9)};
+
+// (disparity, confidence) of the depth sample nearest st position (x = col, y = row)
+vec2 dep_at(int k, int iv, int iu, float x, float y) {
+  int c = clamp(int(floor(x + 0.5)), 0, NS_[k] - 1);
+  int r = clamp(int(floor(y + 0.5)), 0, NT_[k] - 1);
+  return fetch_dep(DB[k] + ((iv * NU_[k] + iu) * NT_[k] + r) * NS_[k] + c).xy;
+}
+
+bool on_image(float x, float y, int ns, int nt) {
+  return -0.5 <= x && x <= float(ns) - 0.5 && -0.5 <= y && y <= float(nt) - 0.5;
+}
+
+vec3 depth_sample(int k, float fu, float fv, float fc, float fr) {
+  ivec4 d = DIMS[k];
+  int nu = d.x;
+  int nv = d.y;
+  int ns = d.z;
+  int nt = d.w;
+  float sc = SIGMA[k].x;
+  float sr = SIGMA[k].y;
+  vec3 a = vec3(0.0);
+  float conf = 0.0;
+  if (DB[k] >= 0) {
+    float u0 = floor(fu);
+    float v0 = floor(fv);
+    float wu = fu - u0;
+    float wv = fv - v0;
+    bool found = false;
+    float D = 0.0;
+    float D_any = 0.0;
+    float conf_any = -1.0;
+    for (int jv = 0; jv < 2; jv++) {
+      int iv = clamp(int(v0) + jv, 0, nv - 1);
+      float wy = jv == 1 ? wv : 1.0 - wv;
+      for (int ju = 0; ju < 2; ju++) {
+        int iu = clamp(int(u0) + ju, 0, nu - 1);
+        if ((ju == 1 ? wu : 1.0 - wu) * wy == 0.0) continue;
+        float ou = sc * (float(iu) - fu);
+        float ov = sr * (float(iv) - fv);
+        float Dj = dep_at(k, iv, iu, fc, fr).x;
+        for (int it = 0; it < DEPTH_ITERS; it++) Dj = dep_at(k, iv, iu, fc + Dj * ou, fr + Dj * ov).x;
+        float x = fc + Dj * ou;
+        float y = fr + Dj * ov;
+        if (!on_image(x, y, ns, nt)) continue;
+        vec2 e = dep_at(k, iv, iu, x, y);
+        if (e.y > conf_any) {
+          D_any = Dj;
+          conf_any = e.y;
+        }
+        if (abs(e.x - Dj) <= VIS_SIGMA && e.y >= 0.25 && (!found || Dj < D)) {
+          D = Dj;
+          conf = e.y;
+          found = true;
+        }
+      }
+    }
+    if (!found) {
+      // no neighbour settled on a trusted depth: its best guess, at its own confidence
+      D = D_any;
+      conf = max(conf_any, 0.0);
+    }
+    float w_sum = 0.0;
+    vec3 c = vec3(0.0);
+    for (int jv = 0; jv < 2; jv++) {
+      int iv = clamp(int(v0) + jv, 0, nv - 1);
+      float wy = jv == 1 ? wv : 1.0 - wv;
+      for (int ju = 0; ju < 2; ju++) {
+        int iu = clamp(int(u0) + ju, 0, nu - 1);
+        float w = (ju == 1 ? wu : 1.0 - wu) * wy;
+        if (w == 0.0) continue;
+        float x = fc + D * sc * (float(iu) - fu);
+        float y = fr + D * sr * (float(iv) - fv);
+        if (!on_image(x, y, ns, nt)) continue; // the neighbour did not record that point
+        float e = (dep_at(k, iv, iu, x, y).x - D) * (1.0 / VIS_SIGMA);
+        w = w / (1.0 + e * e);
+        float xf = floor(x);
+        float yf = floor(y);
+        uvec3 q = st_bilinear(view_ctx(k, iv, iu), clamp(int(yf), 0, nt - 1), clamp(int(yf) + 1, 0, nt - 1),
+                              clamp(int(xf), 0, ns - 1), clamp(int(xf) + 1, 0, ns - 1), bweights(x - xf, y - yf));
+        c += w * vec3(q);
+        w_sum += w;
+      }
+    }
+    if (w_sum <= 1e-6) conf = 0.0;
+    else a = c * (conf / w_sum);
+  }
+  if (conf < 0.998) {
+    float rest = 1.0 - conf;
+    if (DEPTH_FOCUS_ST) {
+      a += rest * vec3(uvst_int(k, fu, fv, fc, fr));
+    } else {
+      acc = vec3(0.0);
+      wsum = 0.0;
+      interp(k, fu, fv, fc, fr, u_disparity * sc, u_disparity * sr, rest);
+      a += acc;
+    }
+  }
+  return a;
+}
+
+vec3 depth_stored(int k, float fu, float fv, float fc, float fr) {
+  return floor(clamp(depth_sample(k, fu, fv, fc, fr) + 0.5, 0.0, 255.0));
+}`;
+}
 
 export function fragmentShader(p: Plan, v: Variant): string {
   const K = p.m.slabs.length;
@@ -146,8 +267,9 @@ precision highp int;
 const int NSLAB = ${K};
 const bool GRID = ${v.grid};
 const int MODE = ${v.mode};
-const bool FAST = ${v.fast && !v.grid && !v.partial};
-const bool PARTIAL = ${v.partial};
+const bool FAST = ${v.mode !== 3 && v.fast && !v.grid && !v.partial};
+const bool PARTIAL = ${v.partial && v.mode !== 3};
+const bool DEPTH_FOCUS_ST = ${v.mode === 3 && v.fast};
 const ivec4 DIMS[NSLAB] = ivec4[](${dims.join(", ")}); // NU, NV, NS, NT
 const vec2 SIGMA[NSLAB] = vec2[](${sig.join(", ")});
 uniform vec3 u_auv[NSLAB * 3];
@@ -289,6 +411,27 @@ uvec3 st_bilinear(Ctx cx, int r0, int r1, int c0, int c1, ivec4 w) {
   return blend4(tap(cx, r0, c0), tap(cx, r0, c1), tap(cx, r1, c0), tap(cx, r1, c1), w);
 }
 
+// _uvst_fast: quadrilinear, focal plane on st, integer blends
+uvec3 uvst_int(int k, float fu, float fv, float fc, float fr) {
+  ivec4 d = DIMS[k];
+  float u0f = floor(fu);
+  float v0f = floor(fv);
+  int iu0 = clamp(int(u0f), 0, d.x - 1);
+  int iu1 = clamp(int(u0f) + 1, 0, d.x - 1);
+  int iv0 = clamp(int(v0f), 0, d.y - 1);
+  int iv1 = clamp(int(v0f) + 1, 0, d.y - 1);
+  float c0f = floor(fc);
+  float r0f = floor(fr);
+  int c0 = clamp(int(c0f), 0, d.z - 1);
+  int c1 = clamp(int(c0f) + 1, 0, d.z - 1);
+  int r0 = clamp(int(r0f), 0, d.w - 1);
+  int r1 = clamp(int(r0f) + 1, 0, d.w - 1);
+  ivec4 wst = bweights(fc - c0f, fr - r0f);
+  return blend4(st_bilinear(view_ctx(k, iv0, iu0), r0, r1, c0, c1, wst), st_bilinear(view_ctx(k, iv0, iu1), r0, r1, c0, c1, wst),
+                st_bilinear(view_ctx(k, iv1, iu0), r0, r1, c0, c1, wst), st_bilinear(view_ctx(k, iv1, iu1), r0, r1, c0, c1, wst),
+                bweights(fu - u0f, fv - v0f));
+}
+
 // the camera kernel's fast paths (pinhole aperture, focal plane on st)
 uvec3 fast_sample(int k, float fu, float fv, float fc, float fr) {
   ivec4 d = DIMS[k];
@@ -307,26 +450,16 @@ uvec3 fast_sample(int k, float fu, float fv, float fc, float fr) {
   int iu1 = clamp(int(u0f) + 1, 0, nu - 1);
   int iv0 = clamp(int(v0f), 0, nv - 1);
   int iv1 = clamp(int(v0f) + 1, 0, nv - 1);
-  ivec4 wuv = bweights(fu - u0f, fv - v0f);
-  Ctx q00 = view_ctx(k, iv0, iu0);
-  Ctx q10 = view_ctx(k, iv0, iu1);
-  Ctx q01 = view_ctx(k, iv1, iu0);
-  Ctx q11 = view_ctx(k, iv1, iu1);
   if (MODE == 1) {
+    ivec4 wuv = bweights(fu - u0f, fv - v0f);
     int c = clamp(int(floor(fc + 0.5)), 0, ns - 1);
     int r = clamp(int(floor(fr + 0.5)), 0, nt - 1);
-    return blend4(tap(q00, r, c), tap(q10, r, c), tap(q01, r, c), tap(q11, r, c), wuv);
+    return blend4(tap(view_ctx(k, iv0, iu0), r, c), tap(view_ctx(k, iv0, iu1), r, c),
+                  tap(view_ctx(k, iv1, iu0), r, c), tap(view_ctx(k, iv1, iu1), r, c), wuv);
   }
-  float c0f = floor(fc);
-  float r0f = floor(fr);
-  int c0 = clamp(int(c0f), 0, ns - 1);
-  int c1 = clamp(int(c0f) + 1, 0, ns - 1);
-  int r0 = clamp(int(r0f), 0, nt - 1);
-  int r1 = clamp(int(r0f) + 1, 0, nt - 1);
-  ivec4 wst = bweights(fc - c0f, fr - r0f);
-  return blend4(st_bilinear(q00, r0, r1, c0, c1, wst), st_bilinear(q10, r0, r1, c0, c1, wst),
-                st_bilinear(q01, r0, r1, c0, c1, wst), st_bilinear(q11, r0, r1, c0, c1, wst), wuv);
+  return uvst_int(k, fu, fv, fc, fr);
 }
+${v.mode === 3 ? depthCode(p) : "vec3 depth_stored(int k, float fu, float fv, float fc, float fr) { return vec3(0.0); } // not this variant's"}
 
 vec3 stored(int k, float fu, float fv, float fc, float fr) {
   sample_at(k, fu, fv, fc, fr);
@@ -342,7 +475,7 @@ void main() {
   float y = u_height - gl_FragCoord.y - 0.5;
   vec3 rgb;
   if (GRID) {
-    rgb = stored(u_slab, u_uv.x, u_uv.y, x, y);
+    rgb = MODE == 3 ? depth_stored(u_slab, u_uv.x, u_uv.y, x, y) : stored(u_slab, u_uv.x, u_uv.y, x, y);
   } else {
     vec3 p = vec3(x - u_origin.x, y - u_origin.y, 1.0);
     int owner = -1;
@@ -381,7 +514,9 @@ void main() {
       float fv = dot(u_auv[3 * i + 1], p) / hu_o;
       float fc = dot(u_ast[3 * i], p) / hs_o;
       float fr = dot(u_ast[3 * i + 1], p) / hs_o;
-      if (FAST) {
+      if (MODE == 3) {
+        rgb = depth_stored(k, fu, fv, fc, fr);
+      } else if (FAST) {
         rgb = vec3(fast_sample(k, fu, fv, fc, fr));
       } else {
         rgb = stored(k, fu, fv, fc, fr);

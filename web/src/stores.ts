@@ -15,7 +15,7 @@ export interface Limits {
   maxUnits: number;
 }
 
-export type Texel = "u8x3" | "i16x3" | "u16" | "i32" | "u8";
+export type Texel = "u8x3" | "i16x3" | "u16" | "i32" | "u8" | "f32x2";
 
 interface Fmt {
   internal: number;
@@ -38,6 +38,8 @@ function fmt(gl: WebGL2RenderingContext, t: Texel): Fmt {
       return { internal: gl.R32I, format: gl.RED_INTEGER, type: gl.INT, channels: 1, bytes: 4, sampler: "isampler2DArray" };
     case "u8":
       return { internal: gl.R8UI, format: gl.RED_INTEGER, type: gl.UNSIGNED_BYTE, channels: 1, bytes: 1, sampler: "usampler2DArray" };
+    case "f32x2": // read with texelFetch only: no filtering, no float-texture extension needed
+      return { internal: gl.RG32F, format: gl.RG, type: gl.FLOAT, channels: 2, bytes: 8, sampler: "sampler2DArray" };
   }
 }
 
@@ -128,7 +130,7 @@ export class Store {
   }
 
   /** Upload elements [start, start + n) of a linear store (n = data.length / channels). */
-  uploadLinear(start: number, data: Uint8Array | Int16Array | Uint16Array | Int32Array): void {
+  uploadLinear(start: number, data: Uint8Array | Int16Array | Uint16Array | Int32Array | Float32Array): void {
     const c = this.f.channels;
     const n = data.length / c;
     let i = 0;
@@ -166,11 +168,13 @@ export class Store {
    * `<ret> fetch_<name>(int image, int row, int col)` for atlas stores. */
   glsl(): string {
     const s = this.f.sampler;
-    const decl = this.textures.map((_, a) => `uniform highp ${s} s_${this.name}${a};`).join("\n");
-    const ret = s.startsWith("u") ? "uvec4" : "ivec4";
+    // one sampler per array, also before the textures are allocated (stores loaded on demand)
+    const arrays = [...Array(this.nArrays).keys()];
+    const decl = arrays.map((a) => `uniform highp ${s} s_${this.name}${a};`).join("\n");
+    const ret = s.startsWith("u") ? "uvec4" : s.startsWith("i") ? "ivec4" : "vec4";
     const pick = (coord: string): string => {
       if (this.nArrays === 1) return `  return texelFetch(s_${this.name}0, ${coord}, 0);`;
-      const lines = this.textures.map((_, a) => `  if (arr == ${a}) return texelFetch(s_${this.name}${a}, ${coord}, 0);`);
+      const lines = arrays.map((a) => `  if (arr == ${a}) return texelFetch(s_${this.name}${a}, ${coord}, 0);`);
       return `${lines.join("\n")}\n  return ${ret}(0);`;
     };
     const lpa = this.layersPerArray;

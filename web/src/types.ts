@@ -21,6 +21,7 @@ export interface SlabJson {
   disparity_steps: [number, number]; // st col/row shift per uv step per unit disparity
   uv_side_of_st: number;
   captured: string;
+  depth?: boolean; // api/depth/{k}.bin serves this slab's per-sample depth
 }
 
 export interface StageJson {
@@ -55,10 +56,20 @@ export interface Manifest {
   slabs: SlabJson[];
   stages: StageJson[];
   prediction: PredictionJson | null;
+  depth_bytes?: number; // what the depth of every slab with depth downloads
+  depth_model?: DepthModel;
 }
 
-export type Mode = "nearest" | "uv" | "uvst";
-export const MODES: Mode[] = ["nearest", "uv", "uvst"];
+/** The CPU kernel's constants of mode depth (lightslab/viewer/_kernels.py). */
+export interface DepthModel {
+  fixed_point_iters: number;
+  vis_sigma: number;
+}
+
+export const hasDepth = (m: Manifest): boolean => m.slabs.some((s) => s.depth === true);
+
+export type Mode = "nearest" | "uv" | "uvst" | "depth";
+export const MODES: Mode[] = ["nearest", "uv", "uvst", "depth"];
 
 /** A pinhole camera as lightslab.lightfield.PinholeCamera: x right, y down, z forward;
  * pixel (0, 0) is the centre of the top-left pixel; T maps camera to world (row-major 4x4). */

@@ -33,8 +33,13 @@ export class Panel {
   private readonly apOut = el<HTMLOutputElement>("aperture-value");
   private readonly outline = el<HTMLInputElement>("outline");
 
-  constructor(maxAperture: number, onChange: (s: Partial<Settings>) => void, onReset: () => void) {
+  /** `depth`: the light field has a depth channel, so the picker offers mode depth (it is
+   * not in the page's markup: a field without depth never shows it). */
+  constructor(maxAperture: number, depth: boolean, onChange: (s: Partial<Settings>) => void, onReset: () => void) {
     this.ap.max = String(Math.max(1, maxAperture));
+    if (depth && !this.mode.querySelector('option[value="depth"]')) {
+      this.mode.appendChild(Object.assign(document.createElement("option"), { value: "depth", textContent: "depth (reprojected)" }));
+    }
     this.mode.addEventListener("change", () => onChange({ mode: this.mode.value as Mode }));
     this.disp.addEventListener("input", () => onChange({ disparity: Number(this.disp.value) }));
     this.ap.addEventListener("input", () => onChange({ aperture: Number(this.ap.value) }));
@@ -53,6 +58,8 @@ export class Panel {
     if (s.aperture > Number(this.ap.max)) this.ap.max = String(s.aperture);
     this.ap.value = String(s.aperture);
     this.apOut.textContent = String(s.aperture);
+    // mode depth renders a pinhole view
+    this.ap.disabled = s.mode === "depth";
     this.outline.checked = s.outline;
   }
 }
