@@ -34,7 +34,6 @@ import argparse
 import json
 import math
 import os
-import struct
 import sys
 import tempfile
 import time
@@ -51,10 +50,12 @@ from lightslab.compression import (  # noqa: E402
     CompressionSettings,
     compress_lightfield,
     parse_header,
+    read_lfz_sections,
 )
 from lightslab.lightfield import LightField  # noqa: E402
 
-_SEC = struct.Struct("<QQII")  # a section's clen, rlen, ccrc, rcrc (see compression/_container)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _compression_data import procedural_4slab  # noqa: E402
 
 
 def datasets_dir() -> Path:
@@ -115,16 +116,9 @@ def dragon(n: int | None = None) -> LightField:
 
 def analytic_4slab(uv_n: int, st_n: int) -> LightField:
     """The analytic textured scene (spheres and a plane) inside a 4-slab box, sampled
-    exactly on ``uv_n`` x ``uv_n`` views of ``st_n`` x ``st_n`` pixels."""
-    from lightslab.lightfield import AnalyticScene, four_slab_box
-
-    scene = AnalyticScene(background_rgb=(0.0, 0.0, 0.0))
-    scene.add_sphere([0.0, 0.0, 0.0], 0.6, freq=3.0, seed=1)
-    scene.add_sphere([0.45, 0.35, 0.3], 0.3, freq=6.0, seed=2)
-    scene.add_plane([0.0, -0.7, 0.0], [1, 0, 0], [0, 0, 1], (0.9, 0.9), freq=2.0, seed=3,
-                    checker=0.25)
-    slabs = four_slab_box(uv_n=uv_n, st_n=st_n)
-    return LightField(slabs, [scene.sample_slab(s) for s in slabs], {"source": "analytic"})
+    exactly on ``uv_n`` x ``uv_n`` views of ``st_n`` x ``st_n`` pixels (the compression
+    benchmark's ``sim`` set)."""
+    return procedural_4slab(uv_n, st_n)
 
 
 # -- settings --------------------------------------------------------------------------------
@@ -181,28 +175,21 @@ def reference_axis(n: int, m: int) -> int:
 
 # -- measuring -------------------------------------------------------------------------------
 def file_parts(path: Path) -> dict[str, int]:
-    """Bytes per part of a ``.lfz`` file, from its header and section lengths."""
+    """Bytes per part of a ``.lfz`` file (:func:`read_lfz_sections`), and its reference
+    views (the flat grey reference of each slab is not a view)."""
     data = path.read_bytes()
     header, pos = parse_header(data, str(path))
-    sizes = []
-    while pos + _SEC.size <= len(data) - 12:
-        clen = _SEC.unpack_from(data, pos)[0]
-        sizes.append(_SEC.size + clen)
-        pos += _SEC.size + clen
-    n_st, n_sl = len(header.stages), len(header.slabs)
-    parts = {"header": parse_header(data)[1], "codebooks": sum(sizes[:n_st]),
-             "indices": sum(sizes[n_st:n_st + n_st * n_sl])}
-    i = n_st + n_st * n_sl
-    refs = ent = n_refs = 0
-    if header.prediction is not None:
-        for k in range(n_sl):
-            n = len(header.prediction.ref_bytes[k])
-            refs += sum(sizes[i:i + n])
-            ent += sizes[i + n]
-            i += n + 1
-            n_refs += n - 1  # the flat grey reference is not a view
-    parts.update(refs=refs, entries=ent, n_ref_views=n_refs, rest=sum(sizes[i:]))
-    return parts
+    _, _, sections = read_lfz_sections(path)
+    by_kind = {row["section"]: row for row in sections}
+
+    def stored(kind: str) -> int:
+        return int(by_kind[kind]["stored_bytes"]) if kind in by_kind else 0
+
+    n_refs = int(by_kind["reference views"]["count"]) - len(header.slabs) if (
+        "reference views" in by_kind) else 0
+    return {"header": pos, "codebooks": stored("codebooks"), "indices": stored("indices"),
+            "refs": stored("reference views"), "entries": stored("prediction entries"),
+            "n_ref_views": n_refs, "rest": stored("depth")}
 
 
 class Runner:
