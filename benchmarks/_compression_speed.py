@@ -7,7 +7,8 @@ arrays and against the machine's bare-gather ceiling over the file's working set
 uint64 load per sample over as many bytes as the fetch's arrays hold, no arithmetic); the
 renderer's inlined fetch in a numba loop against raw samples through the same loop. The
 issue's line: at least 200 M samples/s for the paper's layouts (one index and one codeword
-load: ``paper_2222``, ``paper_1122``), at least half the ceiling for the others.
+load: ``paper_2222``, ``paper_1122``), at least half the ceiling for the others; the table
+also gives each figure against a bare gather that prefetches (the stricter ceiling).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numba as nb
 import numpy as np
 
 from lightslab.lightfield import LightField, RawSource
+from lightslab.lightfield.sources import prefetch
 
 PAPER_LAYOUTS = ("paper_2222", "paper_1122")
 PAPER_LINE_MSPS = 200.0  # the paper's layouts: at least this, M samples/s
@@ -96,6 +98,21 @@ def _best_msps(fn: Any, n: int, repeats: int = 3) -> float:
     return n / best / 1e6
 
 
+def interleaved_msps(fns: dict[str, Any], n: int, rounds: int = 9) -> dict[str, float]:
+    """M samples/s of each of ``fns`` (each call handles ``n`` samples), best of ``rounds``
+    rounds that call every one in turn: a shared machine's load then weighs on all of them
+    alike, so their ratios hold where their absolute figures drift."""
+    for fn in fns.values():
+        fn()  # compile / warm
+    best = dict.fromkeys(fns, math.inf)
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return {name: n / t / 1e6 for name, t in best.items()}
+
+
 def fetch_many_msps(source: Any, q: np.ndarray, check: bool = True) -> float:
     """Random-access decode through ``VQSource.fetch_many`` (all cores, bounds-checked
     unless ``check`` is False), M samples/s, into one ``out=`` array reused over the runs;
@@ -112,21 +129,88 @@ def _gather(a: Any, idx: Any, out: Any) -> None:
             out[j] = a[idx[j]]
 
 
+@nb.njit(parallel=True, cache=True)
+def _gather_prefetched(a: Any, idx: Any, out: Any) -> None:
+    """:func:`_gather` with every address of a chunk prefetched in a pass before the loads,
+    as the batch fetch loops do (their passes prefetch the next pass's addresses)."""
+    n = idx.shape[0]
+    for ch in nb.prange((n + 2047) // 2048):
+        hi = min(n, ch * 2048 + 2048)
+        for j in range(ch * 2048, hi):
+            prefetch(a, idx[j])
+        for j in range(ch * 2048, hi):
+            out[j] = a[idx[j]]
+
+
 def working_set_bytes(source: Any) -> int:
     """Bytes of the arrays a random fetch of ``source`` may touch (its numba data)."""
     return int(sum(a.nbytes for a in source.packed_src if isinstance(a, np.ndarray)))
 
 
-def gather_ceiling_msps(nbytes: int, n: int) -> float:
-    """This machine's ceiling for random access into ``nbytes`` of decoded data: one
-    uint64 load per sample at uniform random offsets, on all cores, no address arithmetic,
-    into a preallocated output, M samples/s. A fetch that touches all of its data cannot
-    beat it; one whose data sits near the L3 size can, where parts of it (padding) are
-    rarely read."""
+@nb.njit(parallel=True, cache=True)
+def _bare_fetch(a: Any, kvurc: Any, dims: Any, bad: Any, out: Any) -> None:
+    """The least a ``fetch_many`` call can do: each ``(k, iv, iu, row, col)`` row read and
+    bounds-tested as the fetch loops do, its raw-array address computed, and one load from
+    ``a`` (the address folded into ``a``'s power-of-two length), prefetched a pass ahead, in
+    the loops' chunks."""
+    n = kvurc.shape[0]
+    nsl1 = dims.shape[0] - 1
+    nv, nu, nt, ns = dims[0, 0], dims[0, 1], dims[0, 2], dims[0, 3]
+    mask = np.uint64(a.shape[0] - 1)
+    for ch in nb.prange((n + 2047) // 2048):
+        lo = ch * 2048
+        m = min(n, lo + 2048) - lo
+        addr = np.empty(2048, np.uint64)
+        flag = np.int64(0)
+        for j in range(m):
+            k, iv, iu, r, c = kvurc[lo + j, 0], kvurc[lo + j, 1], kvurc[lo + j, 2], \
+                kvurc[lo + j, 3], kvurc[lo + j, 4]
+            flag |= (k | (nsl1 - k) | iv | (nv - 1 - iv) | iu | (nu - 1 - iu) | r
+                     | (nt - 1 - r) | c | (ns - 1 - c))
+            x = np.uint64((((k * nv + iv) * nu + iu) * nt + r) * ns + c) & mask
+            addr[j] = x
+            prefetch(a, x)
+        if flag < 0:
+            bad[0] = lo
+            continue
+        for j in range(m):
+            out[lo + j] = a[addr[j]]
+
+
+def bare_fetch_fn(q: np.ndarray, dims: np.ndarray, nbytes: int) -> Any:
+    """The bare fetch's ceiling (:func:`_bare_fetch`) over ``nbytes`` of data, as a call over
+    the samples ``q`` (N, 5) of slabs of shape ``dims[0]``: what any layout's
+    ``fetch_many`` costs at the least, reading the same coordinates and writing the same
+    uint32 per sample with one load. Where the data sits in cache it, not the gather, is
+    the ceiling that counts, and it can lie below half the bare gather."""
+    size = 1 << max(int(nbytes // 4 - 1).bit_length(), 1)
+    a = np.ones(size, np.uint32)
+    qq = np.ascontiguousarray(q, np.int64)
+    d = np.ascontiguousarray(dims, np.int64)
+    bad = np.full(1, -1, np.int64)
+    out = np.empty(len(qq), np.uint32)
+    return lambda: _bare_fetch(a, qq, d, bad, out)
+
+
+def gather_ceiling_fns(nbytes: int, n: int) -> dict[str, Any]:
+    """This machine's ceiling for random access into ``nbytes`` of decoded data, as two
+    calls that each make ``n`` samples: one uint64 load per sample at uniform random
+    offsets, on all cores, no address arithmetic, into a preallocated output. ``plain``
+    loads in one loop: the bare gather the issue's line is stated against (at least half
+    of it). ``prefetched`` prefetches each chunk's addresses first, as the fetch loops do:
+    the stricter ceiling, 1.1-2.5x ``plain`` on this kind of machine. A fetch that touches
+    all of its data cannot beat ``prefetched``; one whose data sits near the L3 size can,
+    where parts of it (padding) are rarely read."""
     a = np.ones(max(nbytes // 8, 1), np.uint64)
     idx = np.random.default_rng(1).integers(0, len(a), n)
     out = np.empty(n, np.uint64)
-    return _best_msps(lambda: _gather(a, idx, out), n)
+    return {"plain": lambda: _gather(a, idx, out),
+            "prefetched": lambda: _gather_prefetched(a, idx, out)}
+
+
+def gather_ceiling_msps(nbytes: int, n: int) -> dict[str, float]:
+    """:func:`gather_ceiling_fns`' speeds, M samples/s, by name."""
+    return interleaved_msps(gather_ceiling_fns(nbytes, n), n, 3)
 
 
 def raw_fancy_index_msps(lf: LightField, q: np.ndarray) -> float:
@@ -199,10 +283,14 @@ class SpeedBaselines:
     def row(self, src: Any, dataset: str, file: str, mode: str, psnr_db: float,
             ratio: float) -> dict[str, Any]:
         """Every speed of one loaded ``.lfz`` source, each beside its baseline."""
-        fm = fetch_many_msps(src, self.q)
-        fm_unchecked = fetch_many_msps(src, self.q, check=False)
         ws = working_set_bytes(src)
-        ceiling = gather_ceiling_msps(ws, self.n)
+        out = np.empty(len(self.q), np.uint32)
+        fns = {"checked": lambda: src.fetch_many(self.q, out=out),
+               "unchecked": lambda: src.fetch_many(self.q, check=False, out=out),
+               **gather_ceiling_fns(ws, self.n)}
+        speeds = interleaved_msps(fns, self.n)
+        fm, fm_unchecked = speeds["checked"], speeds["unchecked"]
+        ceiling = speeds["plain"]  # the issue's bare gather; prefetched: the stricter one
         loop = random_access_msps(src, self.n)
         loop_mt = random_access_msps(src, self.n, self.threads)
         try:
@@ -219,6 +307,8 @@ class SpeedBaselines:
                 "fetch_many_unchecked_msps": fm_unchecked, "fetch_many_vs_raw": fm / self.raw_fm,
                 "working_set_mb": ws / 1e6, "gather_ceiling_msps": ceiling,
                 "fetch_many_vs_ceiling": best / ceiling,
+                "gather_prefetched_msps": speeds["prefetched"],
+                "fetch_many_vs_prefetched": best / speeds["prefetched"],
                 "random_access_line": (f">= {PAPER_LINE_MSPS:g} M/s" if paper
                                        else f">= {CEILING_LINE:g} x ceiling"),
                 "random_access_line_met": ok,

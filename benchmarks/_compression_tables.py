@@ -22,12 +22,15 @@ def speed_table(result: dict[str, Any]) -> None:
     print("\nSpeed (same run, every file). fetch_many = random access through the batch API on "
           "all cores into one out= array, M samples/s, bounds-checked and check=False; raw np "
           "= numpy fancy indexing of the raw arrays; MB = the arrays a fetch reads; ceiling = "
-          "one bare random uint64 load per sample over that many bytes; x ceil = the better "
+          "one bare random uint64 load per sample over that many bytes, in a plain loop (pf: "
+          "prefetching each chunk's addresses first, the stricter ceiling; both interleaved "
+          "with fetch_many, best of 9 rounds); x ceil = the better "
           f"fetch_many / ceiling; line: paper's layouts >= {PAPER_LINE_MSPS:g} M/s, others >= "
           f"{CEILING_LINE:g} x ceiling; loop1/loop2 = the renderer's inlined fetch on 1 and 2 "
           "threads (raw2: raw samples, same loop); render = uvst 512x512 against raw")
     print(f"{'set':9} {'file':44} {'layout':14} {'PSNR':>6} {'ratio':>6} {'fetch_many':>10} "
-          f"{'unchecked':>9} {'raw np':>6} {'MB':>6} {'ceiling':>7} {'x ceil':>6} "
+          f"{'unchecked':>9} {'raw np':>6} {'MB':>6} {'ceiling':>7} {'x ceil':>6} {'pf':>6} "
+          f"{'x pf':>5} "
           f"{'line':>5} {'loop1':>6} {'loop2':>6} {'raw2':>5} {'render':>6} {'raw':>5} "
           f"{'x raw':>5}")
     for s in result["speed"]:
@@ -38,7 +41,9 @@ def speed_table(result: dict[str, Any]) -> None:
               f"{_f(s.get('fetch_many_unchecked_msps'), '9.0f')} "
               f"{_f(s.get('raw_fancy_index_msps'), '6.0f')} {_f(s.get('working_set_mb'), '6.1f')} "
               f"{_f(s.get('gather_ceiling_msps'), '7.0f')} "
-              f"{_f(s.get('fetch_many_vs_ceiling'), '6.2f')} {line:>5} "
+              f"{_f(s.get('fetch_many_vs_ceiling'), '6.2f')} "
+              f"{_f(s.get('gather_prefetched_msps'), '6.0f')} "
+              f"{_f(s.get('fetch_many_vs_prefetched'), '5.2f')} {line:>5} "
               f"{s['random_access_msps']:6.0f} {s['random_access_msps_mt']:6.0f} "
               f"{s['raw_random_access_msps_mt']:5.0f} {_f(s['render_ms'], '6.1f')} "
               f"{_f(s['raw_render_ms'], '5.1f')} {_f(s['render_vs_raw'], '5.2f')}"
@@ -84,8 +89,11 @@ def rate_control_table(result: dict[str, Any]) -> None:
           "achieved ratio and PSNR of the reloaded file; 5%: R <= achieved <= 1.05 R; line: "
           "the issue's 35 dB at 40:1 and 31 dB at 100:1 on Lego; x265 at the achieved ratio; "
           "best-mode gap = the envelope of the fixed settings at R minus x265 at R)")
-    if not rc or not result.get("rate_control_available", True):
+    if not result.get("rate_control_available", True):
         print("  not measured: lightslab.compression has no compress_to_target")
+        return
+    if not rc:
+        print("  not run (no --targets); benchmarks/ratecontrol.py runs the searches alone")
         return
     gaps = {(g["dataset"], g["mode"]): g for g in result.get("gaps", [])}
     print(f"{'set':9} {'asked':>6} {'got':>7} {'5%':>3} {'PSNR':>6} {'line':>9} {'search s':>8} "

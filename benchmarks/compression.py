@@ -22,7 +22,8 @@ interpolated (linearly in log ratio, on the peer's upper envelope) at the same r
 gap to x265 at 40, 100 and 200:1 is each mode's envelope minus x265's at that ratio (a file
 counts at every ratio from its own down to the smallest measured; "-" where either curve
 does not reach it). Rate control: ``compress_to_target(ratio=R)`` per
-target, timed as a whole; its file reloaded and its PSNR measured here. Speeds (see
+target, timed as a whole; its file reloaded and its PSNR measured here
+(``benchmarks/ratecontrol.py`` runs the searches alone, ratio and PSNR targets, every set). Speeds (see
 ``benchmarks/_compression_speed.py``) are measured for every file, as ratios against
 baselines from the same run. The JSON is rewritten after each set, so a stopped run keeps
 the sets it finished. Plots: one rate-distortion and one speed figure per set beside

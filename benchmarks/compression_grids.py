@@ -8,9 +8,11 @@ every 4th view, warp). Its *reference grid* is the nearest grid whose every uv a
 multiple of ``m``, the least common multiple of what the setting partitions the views
 into (the VQ tile's uv extents, and for the prediction modes ``ref_spacing`` and
 ``pred_block_uv``): per axis ``m * max(1, floor(n / m + 1/2))`` (ties round down, to a
-crop of the test grid). On the reference grid a rate-distortion curve is measured (the
-setting with the codebook at a quarter, once and four times its size; warp: reference
-quality 85, 95, 100) and the gap is
+crop of the test grid), except that an axis of one view stays one view (the tile is cut
+to it: a 1 x N grid's reference is the nearest 1 x M grid; see :func:`reference_axis`).
+On the reference grid a rate-distortion curve is measured (the setting with the codebook
+at a quarter, once and four times its size; warp: reference quality 85, 95, 100) and the
+gap is
 
     gap_db = PSNR_ref(ratio of the test grid) - PSNR of the test grid
 
@@ -49,7 +51,7 @@ sys.path.insert(0, str(REPO))
 from lightslab.compression import (  # noqa: E402
     CompressionSettings,
     compress_lightfield,
-    parse_header,
+    header_bytes,
     read_lfz_sections,
 )
 from lightslab.lightfield import LightField  # noqa: E402
@@ -169,17 +171,20 @@ def families(quick: bool) -> list[Family]:
 
 
 def reference_axis(n: int, m: int) -> int:
-    """The multiple of ``m`` nearest ``n`` (at least ``m``; ties round down)."""
-    return m * max(1, math.floor(n / m + 0.5 - 1e-9))
+    """The multiple of ``m`` nearest ``n`` (at least ``m``; ties round down). An axis of one
+    view stays one view: the codec cuts its tile to the grid there and places one
+    reference on it whatever the spacing, so one is the multiple there; a reference grid
+    with more views along it would measure the redundancy between them, not what the grid's
+    size costs."""
+    return 1 if n == 1 else m * max(1, math.floor(n / m + 0.5 - 1e-9))
 
 
 # -- measuring -------------------------------------------------------------------------------
 def file_parts(path: Path) -> dict[str, int]:
     """Bytes per part of a ``.lfz`` file (:func:`read_lfz_sections`), and its reference
     views (the flat grey reference of each slab is not a view)."""
-    data = path.read_bytes()
-    header, pos = parse_header(data, str(path))
-    _, _, sections = read_lfz_sections(path)
+    _, header, sections = read_lfz_sections(path)
+    pos = header_bytes(path)
     by_kind = {row["section"]: row for row in sections}
 
     def stored(kind: str) -> int:

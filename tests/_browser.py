@@ -19,7 +19,7 @@ import socket
 import subprocess
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -294,3 +294,34 @@ def cam_fragment(camera: Any) -> str:
     vals = [camera.fx, camera.fy, camera.cx, camera.cy]
     head = [repr(float(v)) for v in vals] + [str(int(camera.width)), str(int(camera.height))]
     return "cam=" + ",".join(head + [repr(float(v)) for v in T])
+
+
+def open_browser() -> Iterator[Browser]:
+    """The body of a ``browser`` fixture: one :class:`Browser`, or the test fails (never
+    skips) naming what is not installed."""
+    reason = missing_requirements()
+    if reason:
+        import pytest
+
+        pytest.fail(f"browser tests cannot run: {reason}", pytrace=False)
+    with Browser() as b:
+        yield b
+
+
+def quiet(a: Answer) -> Answer:
+    """A normal load draws without any viewer error or console complaint."""
+    assert a.viewer_error is None, a.viewer_error
+    assert a.result["ready_error"] is None, a.result["ready_error"]
+    assert not a.problems(), a.problems()
+    return a
+
+
+def canvas(browser: Browser) -> NDArray[np.uint8]:
+    """The page's canvas as RGB."""
+    return browser.pixels()[..., :3]
+
+
+def uv_hash(row: float, col: float, mode: str, disparity: float = 0.0, aperture: int = 1,
+            slab: int = 0) -> str:
+    """The fragment that puts the page's eye on uv sample ``(row, col)`` of ``slab``."""
+    return f"uv={row:g},{col:g}&mode={mode}&disparity={disparity:g}&aperture={aperture}&slab={slab}"

@@ -371,3 +371,35 @@ def test_ctrl_c_stops_orbit_within_a_second_and_leaves_no_file(small_lf: Path,
     tail = [ln.strip() for ln in lines if ln.strip()]
     assert tail[-1] == "interrupted" and not any("Traceback" in ln for ln in tail), tail
     assert sorted(p.name for p in tmp_path.iterdir()) == [], "left behind"
+
+
+SLOW_IMPORT = """
+import sys, time
+class SlowCli:  # stands in for a cold machine's seconds of importing numba and OpenCV
+    def find_spec(self, name, path=None, target=None):
+        if name == "lightslab.cli":
+            print("importing", flush=True)
+            time.sleep(30)
+        return None
+sys.meta_path.insert(0, SlowCli())
+sys.argv = ["lightslab", "--version"]
+from lightslab.__main__ import main
+main()
+"""
+
+
+def test_ctrl_c_while_the_cli_imports_is_one_line() -> None:
+    """The console script's entry (``lightslab.__main__:main``): a Ctrl-C before the CLI
+    has finished importing prints ``interrupted`` and exits 130, no traceback."""
+    p = subprocess.Popen([sys.executable, "-c", SLOW_IMPORT], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, cwd=REPO)
+    assert p.stdout is not None
+    assert p.stdout.readline().strip() == "importing"
+    p.send_signal(signal.SIGINT)
+    try:
+        _, err = p.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        pytest.fail("Ctrl-C during the import did not end the process within 10 s")
+    assert p.returncode == 130, err
+    assert err.strip() == "interrupted", err

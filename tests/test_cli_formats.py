@@ -162,3 +162,41 @@ def test_cli_errors_are_one_line(cli_stores: dict[str, Path], tmp_path: Path) ->
     assert res.exit_code == 2 and "t.lid:2: unknown keyword 'BOGUS'" in flat(res.output)
     res = runner.invoke(app, ["import", "bogus", str(lid), "--out", str(tmp_path / "y")])
     assert res.exit_code != 0
+
+
+def test_export_into_an_existing_folder_is_staged(cli_stores: dict[str, Path], tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """Exporting into an existing --out: a clash without --overwrite, and a writer that
+    fails half-way with it, leave every file there as it was; a whole export replaces only
+    the files it writes."""
+    from lightslab.cli import _formats
+
+    out = tmp_path / "st"
+    args = ["export", str(cli_stores["dragon"]), "-f", "stanford", "-o", str(out), "--slab", "1"]
+    assert runner.invoke(app, args).exit_code == 0
+    (out / "notes.txt").write_text("mine")
+    first = sorted(out.glob("out_*_*.png"))
+    before = {p.name: p.read_bytes() for p in first}
+    first[0].write_bytes(b"edited")
+    # a clash without --overwrite: refused, nothing moved
+    res = runner.invoke(app, [*args[:-2], "--slab", "2"])
+    assert res.exit_code == 2 and "--overwrite" in flat(res.output), res.output
+    assert first[0].read_bytes() == b"edited"
+    # --overwrite, but the writer fails after some images: nothing in --out changes
+    real = _formats.write_stanford
+
+    def half(field, dest, **kw):
+        real(field, dest, **kw)
+        raise OSError("disk full")
+
+    monkeypatch.setattr(_formats, "write_stanford", half)
+    res = runner.invoke(app, [*args[:-2], "--slab", "2", "--overwrite"])
+    assert res.exit_code != 0
+    assert first[0].read_bytes() == b"edited" and (out / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
+    assert not any(p.name.startswith(".st") for p in tmp_path.iterdir()), "staging left behind"
+    # --overwrite, whole: every image replaced, the user's own file kept
+    monkeypatch.setattr(_formats, "write_stanford", real)
+    assert runner.invoke(app, [*args, "--overwrite"]).exit_code == 0
+    assert {p.name: p.read_bytes() for p in sorted(out.glob("out_*_*.png"))} == before
+    assert (out / "notes.txt").read_text() == "mine"

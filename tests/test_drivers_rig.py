@@ -161,7 +161,10 @@ def test_rig_check_against_twins_never_moves(tmp_path: Path) -> None:
     out = tmp_path / "check.json"
     result = CliRunner().invoke(app, ["rig", "check", str(SIM_RIG), "--time-scale", "20",
                                       "--json", str(out)])
-    assert result.exit_code == 0, result.output
+    # the table truncates long faults: name each unhealthy device's report in full
+    unhealthy = ([r for r in json.loads(out.read_text()) if r["error"] or r["faults"]]
+                 if out.exists() else [])
+    assert result.exit_code == 0, f"{result.output}\nunhealthy: {unhealthy}"
     reports = {r["name"]: r for r in json.loads(out.read_text())}
     assert set(reports) == {"x", "y", "pan", "tilt", "turntable", "key", "door", "camera"}
     assert reports["pan"]["model"] == "1020" and reports["pan"]["firmware"] == "48"

@@ -23,6 +23,7 @@ from lightslab.compression import (
     psnr,
 )
 from lightslab.compression import _ratecontrol as rc
+from lightslab.compression import _ratesteps as steps
 from lightslab.lightfield import LightField
 
 # 2D tiles and 64 codewords: on the field below rd_lambda takes the ratio from ~40 to ~100
@@ -163,13 +164,13 @@ def test_default_structures_fit_the_grid(lf: LightField) -> None:
 
 def test_next_lambda_brackets_and_shrinks() -> None:
     t = rc.Trial(ORDERED, 10.0, 30.0, 0.0, 100)
-    p0 = rc._Point(0.0, math.log(10.0), t)
-    lam = rc._next_lambda(p0, None, math.log(12.0), [p0], "ratio", 12.0, p0)
+    p0 = steps.Point(0.0, math.log(10.0), t)
+    lam = steps.next_lambda(p0, None, math.log(12.0), [p0], "ratio", 12.0, p0)
     assert lam is not None and lam > 0
-    p1 = rc._Point(lam, math.log(14.0), t)  # overshot: inside (0, lam) next
-    nxt = rc._next_lambda(p0, p1, math.log(12.0), [p0], "ratio", 12.0, p0)
+    p1 = steps.Point(lam, math.log(14.0), t)  # overshot: inside (0, lam) next
+    nxt = steps.next_lambda(p0, p1, math.log(12.0), [p0], "ratio", 12.0, p0)
     assert nxt is not None and 0 < nxt < lam
-    flat = rc._Point(2 * lam, math.log(11.0), t)  # saturated: no more lambda to spend
-    assert rc._next_lambda(flat, None, math.log(12.0),
-                           [p0, rc._Point(lam, math.log(11.0), t), flat], "ratio", 12.0,
-                           p0) is None
+    flat = steps.Point(2 * lam, math.log(11.0), t)  # saturated: no more lambda to spend
+    assert steps.next_lambda(flat, None, math.log(12.0),
+                             [p0, steps.Point(lam, math.log(11.0), t), flat], "ratio", 12.0,
+                             p0) is None

@@ -24,6 +24,7 @@ CASES = [
     ("ordered", (1, 1, 2, 2), {}, False, "paper_1122"),
     ("residual", (2, 2, 2, 2), {}, False, "product_2222"),
     ("ordered", (1, 3, 3, 2), {}, False, "tables"),
+    ("ordered", (1, 2, 4, 2), {}, False, "pow2"),
     ("predictive", (2, 2, 2, 2), {"max_disparity": 1.0}, False, "cells_2x2"),
     ("predictive", (2, 2, 2, 2), {"max_disparity": 1.0}, True, "warped_2222"),
     ("warp", (2, 2, 2, 2), {"max_disparity": 1.0}, False, "prediction_only"),
@@ -86,6 +87,52 @@ def test_layout_table_and_fetch_many_out(lf: Any, tmp_path: Path, monkeypatch: A
     bad[7, 3] = src.slabs[int(bad[7, 0])].shape[2]
     with pytest.raises(IndexError, match="sample row 7"):
         src.fetch_many(bad, out=np.empty(10, np.uint32))
+
+
+@pytest.fixture(scope="module")
+def uneven() -> Any:
+    """Two slabs of different shapes: the per-slab loops, not the one-shape ones."""
+    from lightslab.lightfield import LightField
+
+    a, b = synthetic_lf(nv=4, nu=4, nt=12, ns=10), synthetic_lf(nv=3, nu=5, nt=8, ns=14, seed=1)
+    return LightField([a.slabs[0], b.slabs[0]], [a.samples[0], b.samples[0]])
+
+
+# (mode, tile, layout, which of packed_src is the per-slab table, its width column)
+ONE_SHAPE = [("predictive", (2, 2, 2, 2), "cells_2x2", 2, 6),
+             ("warp", (2, 2, 2, 2), "prediction_only", -1, 4),
+             ("ordered", (1, 2, 4, 2), "pow2", 2, None)]
+
+
+@pytest.mark.parametrize(("mode", "tile", "layout", "table_at", "width"), ONE_SHAPE)
+@pytest.mark.parametrize("shapes", ["uniform", "uneven"])
+def test_one_shape_and_per_slab_loops_read_the_same(lf: Any, uneven: Any, tmp_path: Path,
+                                                     monkeypatch: Any, mode: str, tile: Any,
+                                                     layout: str, table_at: int,
+                                                     width: int | None, shapes: str) -> None:
+    """The batch loops for slabs of one shape (tables hoisted, slab offsets by a stride) and
+    the per-slab ones both read what the decode gives, and the stride is found only where
+    it holds."""
+    from lightslab.lightfield.sources import _batch
+
+    field = lf if shapes == "uniform" else uneven
+    src = _source(field, tmp_path, monkeypatch, mode, tile, {"max_disparity": 1.0}, False)
+    assert src.fetch_layout == layout
+    dims = np.array([s.shape for s in src.slabs], np.int64)
+    table = src.packed_src[table_at]
+    stride = _batch.slab_stride(table, dims, width)
+    assert (stride is None) == (shapes == "uneven")
+    if stride is not None:
+        assert stride > 0 and np.array_equal(table[:, 0], table[0, 0] + stride * np.arange(2))
+    decoded = [src.decode_slab(k) for k in range(len(src.slabs))]
+    q = _queries(src, 3000, 5)
+    want = np.stack([decoded[int(k)][v, u, r, c] for k, v, u, r, c in q])
+    assert np.array_equal(unpack_rgb(src.fetch_many(q)), want)
+    # a sample past the last row of the smaller slab (inside the bigger one's) is refused
+    bad = q[:10].copy()
+    bad[4] = (1, 0, 0, src.slabs[1].shape[2], 0)
+    with pytest.raises(IndexError, match="sample row 4"):
+        src.fetch_many(bad)
 
 
 def test_fetch_many_refuses_an_out_array_that_does_not_fit(lf: Any, tmp_path: Path,

@@ -17,7 +17,16 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from _browser import Answer, Browser, ViewerServer, cam_fragment, missing_requirements, psnr
+from _browser import (
+    Browser,
+    ViewerServer,
+    cam_fragment,
+    canvas,
+    open_browser,
+    psnr,
+    quiet,
+    uv_hash,
+)
 from _planes import ST_Z, planes_scene, slab_pair
 
 from lightslab.compression import CompressionSettings, compress_lightfield, load_lfz, read_lfz
@@ -110,11 +119,7 @@ def fields(tmp_path_factory: pytest.TempPathFactory) -> Fields:
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Browser]:
-    reason = missing_requirements()
-    if reason:
-        pytest.fail(f"browser tests cannot run: {reason}", pytrace=False)
-    with Browser() as b:
-        yield b
+    yield from open_browser()
 
 
 @pytest.fixture(scope="module")
@@ -131,20 +136,6 @@ def server(fields: Fields) -> Iterator[ViewerServer]:
 
 def url(server: ViewerServer, name: str) -> str:
     return f"http://{server.host}:{server.port}/{name}/"
-
-
-def quiet(a: Answer) -> Answer:
-    assert a.viewer_error is None, a.viewer_error
-    assert not a.problems(), a.problems()
-    return a
-
-
-def canvas(browser: Browser) -> np.ndarray:
-    return browser.pixels()[..., :3]
-
-
-def uv_hash(row: float, col: float, mode: str, slab: int = 0, disparity: float = 0.0) -> str:
-    return f"uv={row:g},{col:g}&mode={mode}&disparity={disparity:g}&aperture=1&slab={slab}"
 
 
 def between_camera() -> PinholeCamera:

@@ -26,7 +26,17 @@ from urllib.parse import parse_qsl
 import httpx
 import numpy as np
 import pytest
-from _browser import Answer, Browser, ViewerServer, cam_fragment, missing_requirements, psnr
+from _browser import (
+    Answer,
+    Browser,
+    ViewerServer,
+    cam_fragment,
+    canvas,
+    open_browser,
+    psnr,
+    quiet,
+    uv_hash,
+)
 
 from lightslab.compression import CompressionSettings, compress_lightfield, load_lfz, read_lfz
 from lightslab.lightfield import (
@@ -138,11 +148,7 @@ def fields(tmp_path_factory: pytest.TempPathFactory) -> Fields:
 # -- browser and server ----------------------------------------------------------------------
 @pytest.fixture(scope="session")
 def browser() -> Iterator[Browser]:
-    reason = missing_requirements()
-    if reason:
-        pytest.fail(f"browser tests cannot run: {reason}", pytrace=False)
-    with Browser() as b:
-        yield b
+    yield from open_browser()
 
 
 @pytest.fixture(scope="session")
@@ -176,26 +182,9 @@ def served(server: ViewerServer, fields: Fields, key: str) -> tuple[str, Any]:
 VIEWPORT = (128, 128)
 
 
-def quiet(a: Answer) -> Answer:
-    """A normal load draws without any viewer error or console complaint."""
-    assert a.viewer_error is None, a.viewer_error
-    assert a.result["ready_error"] is None, a.result["ready_error"]
-    assert not a.problems(), a.problems()
-    return a
-
-
 def load(browser: Browser, url: str, viewport: tuple[int, int] = VIEWPORT) -> Answer:
     """Show ``url`` (a fresh load, or only a new fragment for the page already shown)."""
     return quiet(browser.show(url, viewport))
-
-
-def canvas(browser: Browser) -> np.ndarray:
-    return browser.pixels()[..., :3]
-
-
-def uv_hash(row: float, col: float, mode: str, disparity: float = 0.0, aperture: int = 1,
-            slab: int = 0) -> str:
-    return f"uv={row:g},{col:g}&mode={mode}&disparity={disparity:g}&aperture={aperture}&slab={slab}"
 
 
 # the views every layout is checked on: fractional uv positions, a focal plane off the st
@@ -306,9 +295,17 @@ def fragment(browser: Browser) -> dict[str, str]:
 
 
 def settled(browser: Browser, before: str) -> dict[str, str]:
-    """The fragment once the page has written the new view into it (it writes at most a
-    few times a second), after one more synchronous frame."""
+    """The fragment once the page has written the new view into it and stopped changing
+    it (it writes at most a few times a second, so a slow machine may first write a pose
+    from the middle of a drag), after one more synchronous frame."""
     browser.do("wait", js=f"location.hash !== {json.dumps(before)}", timeout_ms=5000)
+    last = browser.eval("location.hash")
+    for _ in range(20):  # until two looks 0.5 s apart agree (the page writes within 0.5 s)
+        time.sleep(0.5)
+        now = browser.eval("location.hash")
+        if now == last:
+            break
+        last = now
     browser.eval("window.lightslab.frame()")
     return fragment(browser)
 

@@ -7,7 +7,6 @@ reprojected slabs, ``nerfstudio`` and ``colmap`` the raw captures with their gan
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 from enum import StrEnum
@@ -30,7 +29,7 @@ from lightslab.lightfield.formats import (
 from ._daemon import StateDirOpt, default_state_dir
 from ._errors import user_errors
 from ._open import ACCEPTED, LF_HELP, is_lfz, lfz_info, lfz_note, open_lfz, streaming_field
-from ._usage import CliUsageError, check_input, check_output, staged_output
+from ._usage import CliUsageError, check_input, check_output, staged_into, staged_output
 
 
 class SourceFormat(StrEnum):
@@ -314,8 +313,9 @@ def register(app: typer.Typer) -> None:
             if slab is not None and not 0 <= slab < n_slabs:
                 raise CliUsageError(f"--slab {slab}: {scan} has {n_slabs} slab(s), "
                                     f"0..{n_slabs - 1}")
-            # a new folder is staged; into an existing one (--overwrite) files are replaced
-            target = contextlib.nullcontext(out) if out.exists() else staged_output(out)
+            # staged either way: an error or Ctrl-C leaves an existing --out as it was
+            target = (staged_into(out, overwrite=overwrite) if out.exists()
+                      else staged_output(out))
             if fmt is ExportFormat.stanford:
                 with target as dest:
                     files = write_stanford(

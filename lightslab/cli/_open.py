@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lightslab.compression import LFZ_MAGIC, parse_header, read_lfz, read_lfz_sections
+from lightslab.compression import LFZ_MAGIC, header_bytes, read_lfz, read_lfz_sections
 from lightslab.lightfield import LightField, VQSource
 from lightslab.lightfield.formats import FormatError, load_lightfield
 from lightslab.lightfield.sources import unpack_rgb
@@ -183,8 +183,7 @@ def lfz_info(path: Path) -> tuple[dict[str, Any], VQSource]:
     """
     source, header, sections = read_lfz_sections(path)
     object.__setattr__(source, "lfz_header", header)  # as open_lfz's
-    data = path.read_bytes()
-    _, pos = parse_header(data, str(path))
+    size = path.stat().st_size
     n_samples = int(sum(math.prod(s.shape) for s in source.slabs))
     p = header.prediction
     depth = getattr(source, "depth", None) or []
@@ -195,9 +194,9 @@ def lfz_info(path: Path) -> tuple[dict[str, Any], VQSource]:
         "settings": dict(header.settings),
         "stats": dict(header.stats),
         "psnr_db": header.stats.get("psnr_db"),
-        "file_bytes": len(data),
-        "disk_bytes": len(data),
-        "ratio": 3 * n_samples / len(data),
+        "file_bytes": size,
+        "disk_bytes": size,
+        "ratio": 3 * n_samples / size,
         "stages": [{"tile": list(st.tile), "n_codewords": st.n_codewords,
                     "index_bytes": st.index_bytes} for st in header.stages],
         "prediction": None if p is None else {
@@ -206,7 +205,7 @@ def lfz_info(path: Path) -> tuple[dict[str, Any], VQSource]:
             "n_refs": [len(r) for r in p.ref_uv]},
         "depth_slabs": [k for k, d in enumerate(depth) if d is not None],
         "layout": source.fetch_layout,
-        "header_bytes": pos,
+        "header_bytes": header_bytes(path),
         "sections": sections,
         "verified": True,
     }, source

@@ -292,6 +292,27 @@ def staged_output(path: Path, *, overwrite: bool = True) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
+def staged_into(folder: Path, *, overwrite: bool) -> Iterator[Path]:
+    """Write files into the existing ``folder`` through a hidden sibling: yields the folder
+    to write to; when the block ends normally its files are moved into ``folder`` (each by
+    one rename, replacing a file of the same name only with ``overwrite``; a clash without
+    it is refused before anything moves), and when it raises or is interrupted nothing in
+    ``folder`` has changed. Files already in ``folder`` that the block did not write stay."""
+    with staged_output(staged_name(folder)) as tmp:
+        tmp.mkdir(parents=True, exist_ok=True)
+        yield tmp
+        files = sorted(p.relative_to(tmp) for p in tmp.rglob("*") if not p.is_dir())
+        clash = [f for f in files if (folder / f).exists()]
+        if clash and not overwrite:
+            raise CliUsageError(f"{folder / clash[0]} exists (add --overwrite to replace "
+                                f"{'it' if len(clash) == 1 else f'it and {len(clash) - 1} more'})")
+        for f in files:
+            (folder / f).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(tmp / f, folder / f)
+        _remove(tmp)  # emptied; staged_output must not rename it onto its own name
+
+
+@contextlib.contextmanager
 def graceful_interrupt() -> Iterator[None]:
     """For commands that shut down in their own time on Ctrl-C (servers that close a rig
     or their clients): the watchdog does not end the process under them."""

@@ -10,12 +10,12 @@ import typer
 import uvicorn
 from rich.console import Console
 
-from lightslab.compression import read_lfz
 from lightslab.lightfield import MANIFEST_NAME
 from lightslab.lightfield.formats import load_lightfield
 from lightslab.viewer import SourceData, StoreData, ViewerData, ViewerDataError, viewer_app
 
 from ._errors import user_errors
+from ._open import is_lfz, open_lfz
 from ._usage import CliUsageError
 
 console = Console(stderr=True)
@@ -36,8 +36,8 @@ def viewer_data_for(path: Path) -> ViewerData:
     if not path.exists():
         raise ViewerDataError(f"{path}: no such file or folder", 404)
     try:
-        if path.is_file() and path.suffix.lower() == ".lfz":
-            source, header = read_lfz(path)
+        if is_lfz(path):
+            source, header = open_lfz(path)
             return SourceData(source, path.name, str(header.settings.get("mode", "paper")))
         if path.is_dir() and (path / MANIFEST_NAME).is_file():
             data = StoreData(path, path.name)

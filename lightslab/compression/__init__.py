@@ -22,6 +22,7 @@ from ._api import (
 from ._container import (
     CONTAINER_VERSION,
     LfzError,
+    header_bytes,
     index_bytes,
     parse_header,
     read_lfz,
@@ -59,6 +60,7 @@ __all__ = [
     "decompress",
     "estimate_shear",
     "format_tile",
+    "header_bytes",
     "index_bytes",
     "kmeans",
     "lfz_settings",

@@ -348,6 +348,16 @@ def read_lfz_sections(path: str | Path) -> tuple[VQSource, Header, list[dict[str
     return source, header, list(rows.values())
 
 
+def header_bytes(path: str | Path) -> int:
+    """Bytes of a ``.lfz`` file's preamble and JSON header (where its sections start), read
+    from the preamble alone; :class:`LfzError` where there is none."""
+    with Path(path).open("rb") as f:
+        pre = f.read(_PRE.size)
+    if len(pre) < _PRE.size or pre[:len(MAGIC)] != MAGIC:
+        raise LfzError(f"{path}: not a .lfz file")
+    return _PRE.size + int(_PRE.unpack_from(pre, 0)[3])
+
+
 def read_lfz(path: str | Path) -> tuple[VQSource, Header]:
     """Load (entropy-decode) a ``.lfz`` file into a :class:`VQSource` ready for rendering."""
     source, header, _ = _read(Path(path))

@@ -250,6 +250,7 @@ def _search(q: F32, cb: F32, search: str) -> NDArray[np.int64]:
         index = faiss.IndexIVFFlat(quant, d, nlist)
         index.cp.seed = 1234
         index.cp.niter = 10
+        index.cp.min_points_per_centroid = 1  # a few codewords per list is the point: no warning
         index.train(cb)
         index.add(cb)
         index.nprobe = max(1, nlist // 16)

@@ -24,6 +24,7 @@ from ._prediction import (
     search_entries,
     shift_tables,
 )
+from ._prefetch import prefetch
 from ._raw import RawSource, as_source
 from ._stage import MAX_TILE_SAMPLES, Tile, VQStage, tiled_grid_shape
 from ._vq import VQSource, warp_budget
@@ -48,6 +49,7 @@ __all__ = [
     "fetch_tagged",
     "pack_rgb",
     "predict_slab",
+    "prefetch",
     "search_entries",
     "shift_tables",
     "spread_rgb",
