@@ -113,14 +113,6 @@ def interleaved_msps(fns: dict[str, Any], n: int, rounds: int = 9) -> dict[str, 
     return {name: n / t / 1e6 for name, t in best.items()}
 
 
-def fetch_many_msps(source: Any, q: np.ndarray, check: bool = True) -> float:
-    """Random-access decode through ``VQSource.fetch_many`` (all cores, bounds-checked
-    unless ``check`` is False), M samples/s, into one ``out=`` array reused over the runs;
-    the coordinates are drawn beforehand and not timed."""
-    out = np.empty(len(q), np.uint32)
-    return _best_msps(lambda: source.fetch_many(q, check=check, out=out), len(q))
-
-
 @nb.njit(parallel=True, cache=True)
 def _gather(a: Any, idx: Any, out: Any) -> None:
     n = idx.shape[0]
@@ -208,13 +200,8 @@ def gather_ceiling_fns(nbytes: int, n: int) -> dict[str, Any]:
             "prefetched": lambda: _gather_prefetched(a, idx, out)}
 
 
-def gather_ceiling_msps(nbytes: int, n: int) -> dict[str, float]:
-    """:func:`gather_ceiling_fns`' speeds, M samples/s, by name."""
-    return interleaved_msps(gather_ceiling_fns(nbytes, n), n, 3)
-
-
 def raw_fancy_index_msps(lf: LightField, q: np.ndarray) -> float:
-    """The baseline for :func:`fetch_many_msps`: numpy fancy indexing of the raw arrays."""
+    """The baseline for ``fetch_many``: numpy fancy indexing of the raw arrays, M samples/s."""
     arrays = [np.asarray(a) for a in lf.samples]
     groups = [(k, np.flatnonzero(q[:, 0] == k)) for k in range(len(arrays))]
     out = np.empty((len(q), 3), np.uint8)
