@@ -173,8 +173,8 @@ def bare_fetch_fn(q: np.ndarray, dims: np.ndarray, nbytes: int) -> Any:
     """The bare fetch's ceiling (:func:`_bare_fetch`) over ``nbytes`` of data, as a call over
     the samples ``q`` (N, 5) of slabs of shape ``dims[0]``: what any layout's
     ``fetch_many`` costs at the least, reading the same coordinates and writing the same
-    uint32 per sample with one load. Where the data sits in cache it, not the gather, is
-    the ceiling that counts, and it can lie below half the bare gather."""
+    uint32 per sample with one load. Were it below half the bare gather, that line would be
+    out of reach for every layout."""
     size = 1 << max(int(nbytes // 4 - 1).bit_length(), 1)
     a = np.ones(size, np.uint32)
     qq = np.ascontiguousarray(q, np.int64)
@@ -190,7 +190,8 @@ def gather_ceiling_fns(nbytes: int, n: int) -> dict[str, Any]:
     offsets, on all cores, no address arithmetic, into a preallocated output. ``plain``
     loads in one loop: the bare gather the issue's line is stated against (at least half
     of it). ``prefetched`` prefetches each chunk's addresses first, as the fetch loops do:
-    the stricter ceiling, 1.1-2.5x ``plain`` on this kind of machine. A fetch that touches
+    the stricter ceiling: up to 2.7x ``plain`` on files larger than the caches, about the
+    same on files in cache. A fetch that touches
     all of its data cannot beat ``prefetched``; one whose data sits near the L3 size can,
     where parts of it (padding) are rarely read."""
     a = np.ones(max(nbytes // 8, 1), np.uint64)
@@ -198,6 +199,19 @@ def gather_ceiling_fns(nbytes: int, n: int) -> dict[str, Any]:
     out = np.empty(n, np.uint64)
     return {"plain": lambda: _gather(a, idx, out),
             "prefetched": lambda: _gather_prefetched(a, idx, out)}
+
+
+def fetch_speeds(src: Any, q: np.ndarray, rounds: int = 9,
+                 extra: dict[str, Any] | None = None) -> dict[str, float]:
+    """``fetch_many`` on the samples ``q`` into one reused ``out=`` array, bounds-checked
+    (``checked``) and ``check=False`` (``unchecked``), interleaved with the bare gathers over
+    the source's working set (:func:`gather_ceiling_fns`) and any ``extra`` calls, best of
+    ``rounds``: M samples/s by name."""
+    out = np.empty(len(q), np.uint32)
+    fns = {"checked": lambda: src.fetch_many(q, out=out),
+           "unchecked": lambda: src.fetch_many(q, check=False, out=out),
+           **gather_ceiling_fns(working_set_bytes(src), len(q)), **(extra or {})}
+    return interleaved_msps(fns, len(q), rounds)
 
 
 def raw_fancy_index_msps(lf: LightField, q: np.ndarray) -> float:
@@ -271,11 +285,7 @@ class SpeedBaselines:
             ratio: float) -> dict[str, Any]:
         """Every speed of one loaded ``.lfz`` source, each beside its baseline."""
         ws = working_set_bytes(src)
-        out = np.empty(len(self.q), np.uint32)
-        fns = {"checked": lambda: src.fetch_many(self.q, out=out),
-               "unchecked": lambda: src.fetch_many(self.q, check=False, out=out),
-               **gather_ceiling_fns(ws, self.n)}
-        speeds = interleaved_msps(fns, self.n)
+        speeds = fetch_speeds(src, self.q)
         fm, fm_unchecked = speeds["checked"], speeds["unchecked"]
         ceiling = speeds["plain"]  # the issue's bare gather; prefetched: the stricter one
         loop = random_access_msps(src, self.n)

@@ -48,8 +48,7 @@ from _compression_speed import (  # noqa: E402
     PAPER_LAYOUTS,
     PAPER_LINE_MSPS,
     bare_fetch_fn,
-    gather_ceiling_fns,
-    interleaved_msps,
+    fetch_speeds,
     random_queries,
     working_set_bytes,
 )
@@ -73,13 +72,8 @@ SETTINGS = (
 
 
 def measure(src: Any, q: np.ndarray, rounds: int) -> dict[str, float]:
-    out = np.empty(len(q), np.uint32)
-    fns = {"checked": lambda: src.fetch_many(q, out=out),
-           "unchecked": lambda: src.fetch_many(q, check=False, out=out),
-           "bare": bare_fetch_fn(q, np.array([s.shape for s in src.slabs]),
-                                 working_set_bytes(src)),
-           **gather_ceiling_fns(working_set_bytes(src), len(q))}
-    return interleaved_msps(fns, len(q), rounds)
+    bare = bare_fetch_fn(q, np.array([s.shape for s in src.slabs]), working_set_bytes(src))
+    return fetch_speeds(src, q, rounds, {"bare": bare})
 
 
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:

@@ -7,9 +7,9 @@ The layouts random access reads most (the paper's tiles, the warped prediction, 
 loops of their own, in chunks of tight passes (addresses with the bounds test, then one
 gather per pass): short loop bodies keep more random loads in flight than one fused loop,
 and each pass prefetches the addresses the next one reads (:func:`~._prefetch.prefetch`),
-so a pass's DRAM loads overlap its own work instead of waiting for the next pass (1.3-2x on
-files larger than the caches). Where every slab has one shape the per-slab tables are read
-once per call instead of once per sample.
+so a pass's DRAM loads overlap its own work instead of waiting for the next pass (2-2.9x on
+Lego's predictive, warp and pow2 files, measured beside the loops without). Where every
+slab has one shape the per-slab tables are read once per call instead of once per sample.
 """
 
 from __future__ import annotations
@@ -342,10 +342,9 @@ def _fetch_many_cells_uniform(stamp: Any, c22: Any, cell: Any, cb: Any, cm: Any,
                               sk: int, kvurc: Any, dims: Any, bad: Any, out: Any) -> Any:
     """:func:`_fetch_many_cells` where every slab has one shape (:func:`slab_stride`): the
     cell table's entries read once (but the phase image's width, per slab), slab ``k``'s
-    cells at ``k * sk`` past slab 0's, and
-    for ``c22`` (not None: ``fetch_vqpc22``'s 2 x 2 cells and tiles) constant shifts. Per
-    sample the address pass then reads only its coordinates, which measured 1.2-1.3x the
-    per-slab form."""
+    cells at ``k * sk`` past slab 0's, and for ``c22`` (not None: ``fetch_vqpc22``'s 2 x 2
+    cells and tiles) constant shifts. Per sample the address pass then reads only its
+    coordinates, which measured 1.2-1.3x the per-slab form."""
     n = kvurc.shape[0]
     nsl1 = dims.shape[0] - 1
     lim = (nsl1, dims[0, 0] - 1, dims[0, 1] - 1, dims[0, 2] - 1, dims[0, 3] - 1)
